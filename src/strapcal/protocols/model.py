@@ -1,0 +1,87 @@
+"""Protocols: the commanded schedule of a calibration recording, as data.
+
+A protocol is an ordered list of steps. Each step is one of
+
+``static``
+    The unit is held still. ``gravity`` is the commanded direction of the specific force that an
+    ideal accelerometer triad reads at rest, in the platform frame, as a unit vector (``+z up`` is
+    ``(0, 0, 1)``: an ideal z accelerometer reads +1 g). ``None`` means unknown (hand-held poses).
+``rate``
+    The unit turns at a constant commanded rate on a rate table. ``rate_axis`` is the spin axis
+    (unit vector, platform frame), ``rate_dps`` the signed rate in deg/s about it. ``gravity`` is
+    the (constant) gravity direction during the spin where known, e.g. the spin axis is vertical.
+``rotation``
+    The unit is turned by hand or by a table through ``angle_deg`` about ``rate_axis`` (platform
+    frame), between two static steps (Ferraris / hand-held protocols).
+
+Durations are nominal (seconds). ``temperature_c`` is an optional chamber set-point.
+``version`` is the protocol document's own version, bumped when its meaning changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+__all__ = ["Protocol", "Step", "StepKind"]
+
+StepKind = Literal["static", "rate", "rotation"]
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    """One commanded step of a protocol (see module docstring)."""
+
+    kind: StepKind
+    duration_s: float
+    label: str = ""
+    gravity: Vec3 | None = None
+    rate_axis: Vec3 | None = None
+    rate_dps: float | None = None
+    angle_deg: float | None = None
+    temperature_c: float | None = None
+    prompt: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form, fields with value ``None`` or ``""`` omitted."""
+        out: dict[str, Any] = {"kind": self.kind, "duration_s": self.duration_s}
+        for key in (
+            "label",
+            "gravity",
+            "rate_axis",
+            "rate_dps",
+            "angle_deg",
+            "temperature_c",
+            "prompt",
+        ):
+            value = getattr(self, key)
+            if value is None or value == "":
+                continue
+            out[key] = list(value) if isinstance(value, tuple) else value
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class Protocol:
+    """A named, versioned calibration schedule (see module docstring)."""
+
+    name: str
+    version: int
+    description: str
+    steps: tuple[Step, ...]
+    sensor: Literal["acc", "gyr", "both"] = "both"
+    #: free-form extra settings of the protocol (e.g. minimum static time for hand-held recordings)
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form (used for canonical hashing and for embedding in session tables)."""
+        return {
+            "name": self.name,
+            "version": self.version,
+            "description": self.description,
+            "sensor": self.sensor,
+            "options": dict(sorted(self.options.items())),
+            "steps": [s.to_dict() for s in self.steps],
+        }
