@@ -1,0 +1,278 @@
+"""Stages of the temperature model, the fleet registry and the drift audit."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import polars as pl
+
+from strapcal.audit import AUDIT, REGISTRY, AuditParams, audit_fleet, build_registry
+from strapcal.errors import FitError
+from strapcal.pipeline.registry import StageContext, Table, stage
+from strapcal.schemas import COEFFICIENTS, SESSIONS
+from strapcal.thermal import THERMAL, ThermalModel, fit_thermal_model
+
+__all__ = ["AuditStageParams", "RegistryParams", "ThermalParams"]
+
+#: Why a unit has no temperature model (one row per unit when it has none).
+THERMAL_STATUS: dict[str, pl.DataType] = {
+    "unit": pl.String(),
+    "status": pl.String(),  # "fitted" | "no_model"
+    "reason": pl.String(),
+    "n_temperatures": pl.Int32(),
+    "t_min_c": pl.Float64(),
+    "t_max_c": pl.Float64(),
+}
+
+_COEFF_ROLES = ("acc_coefficients", "gyr_coefficients", "axis_coefficients")
+
+
+@dataclass(frozen=True)
+class ThermalParams:
+    """Temperature-model options.
+
+    ``methods``: coefficient methods modelled; ``parameters``: restrict to these names (empty:
+    all); ``rated_range_c``: the sensor's rated operating range — calibrations outside it are
+    left out of the model and named in the status reason.
+    """
+
+    t_ref_c: float = 25.0
+    max_order: int = 3
+    methods: tuple[str, ...] = ("triad_lm",)
+    parameters: tuple[str, ...] = ()
+    rated_range_c: tuple[float, float] = (-40.0, 85.0)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.max_order <= 5:
+            raise ValueError("max_order must be between 0 and 5")
+        if not self.rated_range_c[0] < self.rated_range_c[1]:
+            raise ValueError("rated_range_c must be (low, high) with low < high")
+
+
+def _stack_coefficients(ctx: StageContext, roles: tuple[str, ...]) -> pl.DataFrame:
+    frames: list[pl.DataFrame] = []
+    for role in roles:
+        frame = ctx.inputs.get(role)
+        if isinstance(frame, pl.DataFrame) and frame.height:
+            frames.append(frame.select(list(COEFFICIENTS)))
+    return pl.concat(frames) if frames else pl.DataFrame(schema=COEFFICIENTS)
+
+
+@stage(
+    "thermal.fit",
+    params=ThermalParams,
+    inputs=("sessions",),
+    optional_inputs=_COEFF_ROLES,
+    outputs={"thermal": Table(THERMAL), "status": Table(THERMAL_STATUS)},
+    modules=("strapcal.thermal",),
+)
+def thermal_fit(ctx: StageContext, params: ThermalParams) -> dict[str, pl.DataFrame]:
+    """Fit each coefficient of the unit against temperature across its sessions."""
+    unit = ctx.unit or ""
+    coeffs = _stack_coefficients(ctx, _COEFF_ROLES).filter(
+        pl.col("method").is_in(list(params.methods))
+    )
+    lo, hi = params.rated_range_c
+    outside = coeffs.filter((pl.col("temp_c") < lo) | (pl.col("temp_c") > hi))
+    coeffs = coeffs.filter(pl.col("temp_c").is_between(lo, hi))
+    temps = coeffs["temp_c"].drop_nulls().round(3).unique().sort()
+    note = ""
+    if outside.height:
+        bad = sorted(set(outside["session"].to_list()))
+        note = f"; sessions {', '.join(bad)} are outside the rated range {lo:g}..{hi:g} C and were left out"
+    try:
+        model: ThermalModel = fit_thermal_model(
+            coeffs,
+            unit=unit,
+            t_ref=params.t_ref_c,
+            max_order=params.max_order,
+            parameters=params.parameters or None,
+        )
+    except FitError as exc:
+        status = pl.DataFrame(
+            [
+                {
+                    "unit": unit,
+                    "status": "no_model",
+                    "reason": f"{exc}{note}",
+                    "n_temperatures": temps.len(),
+                    "t_min_c": temps.min() if temps.len() else None,
+                    "t_max_c": temps.max() if temps.len() else None,
+                }
+            ],
+            schema=THERMAL_STATUS,
+        )
+        return {"thermal": pl.DataFrame(schema=THERMAL), "status": status}
+    status = pl.DataFrame(
+        [
+            {
+                "unit": unit,
+                "status": "fitted",
+                "reason": note.lstrip("; "),
+                "n_temperatures": temps.len(),
+                "t_min_c": temps.min(),
+                "t_max_c": temps.max(),
+            }
+        ],
+        schema=THERMAL_STATUS,
+    )
+    return {"thermal": model.to_frame(), "status": status}
+
+
+@dataclass(frozen=True)
+class RegistryParams:
+    """Fleet registry options (no options yet; the table takes every calibration)."""
+
+
+@stage(
+    "fleet.registry",
+    params=RegistryParams,
+    inputs=("sessions",),
+    optional_inputs=_COEFF_ROLES,
+    outputs={"registry": Table(REGISTRY)},
+    scope="fleet",
+    modules=("strapcal.audit",),
+)
+def fleet_registry(ctx: StageContext, params: RegistryParams) -> dict[str, pl.DataFrame]:
+    """Stack every unit's calibrations into one registry table."""
+    sources: dict[str, pl.DataFrame] = {}
+    for role in _COEFF_ROLES:
+        frame = ctx.inputs.get(role)
+        if isinstance(frame, pl.DataFrame):
+            sources[role] = frame.select(list(COEFFICIENTS))
+    return {"registry": build_registry(sources, ctx.table("sessions"))}
+
+
+@dataclass(frozen=True)
+class AuditStageParams:
+    """Drift audit thresholds (see :class:`strapcal.audit.AuditParams`)."""
+
+    k: float = 2.576
+    robust_k: float = 3.5
+    abs_limits: Mapping[str, float] = field(default_factory=dict)
+    methods: tuple[str, ...] = ("triad_lm", "axis_linear")
+
+    def __post_init__(self) -> None:
+        AuditParams(k=self.k, robust_k=self.robust_k)
+
+
+def _thermal_models(frame: pl.DataFrame) -> dict[str, ThermalModel]:
+    """Rebuild per-unit models from the THERMAL table (fits only; enough for evaluation)."""
+    from strapcal.thermal import PolyFit
+
+    models: dict[str, ThermalModel] = {}
+    for unit, g in frame.group_by("unit", maintain_order=True):
+        fits = {}
+        for r in g.iter_rows(named=True):
+            n = int(r["order"]) + 1
+            se = list(r["coef_se"])
+            fits[(r["sensor"], r["method"], r["parameter"], r["direction"])] = PolyFit(
+                order=int(r["order"]),
+                t_ref=float(r["t_ref_c"]),
+                coef=tuple(r["coef"]),
+                coef_se=tuple(se),
+                cov=tuple(tuple(se[i] ** 2 if i == j else 0.0 for j in range(n)) for i in range(n)),
+                t_min=float(r["t_min_c"]),
+                t_max=float(r["t_max_c"]),
+                n_points=int(r["n_points"]),
+                residual_rms=float(r["residual_rms"]),
+                raw_rms=float(r["raw_rms"]),
+                bic=(),
+            )
+        models[str(unit[0])] = ThermalModel(unit=str(unit[0]), fits=fits)
+    return models
+
+
+@stage(
+    "fleet.audit",
+    params=AuditStageParams,
+    inputs=("registry",),
+    optional_inputs=("thermal",),
+    outputs={"audit": Table(AUDIT)},
+    scope="fleet",
+    modules=("strapcal.audit", "strapcal.thermal"),
+)
+def fleet_audit(ctx: StageContext, params: AuditStageParams) -> dict[str, pl.DataFrame]:
+    """Flag units whose latest calibration drifted from their history, model or fleet."""
+    thermal = ctx.inputs.get("thermal")
+    models = (
+        _thermal_models(thermal) if isinstance(thermal, pl.DataFrame) and thermal.height else {}
+    )
+    audit = audit_fleet(
+        ctx.table("registry"),
+        params=AuditParams(
+            k=params.k,
+            robust_k=params.robust_k,
+            abs_limits=dict(params.abs_limits),
+            methods=params.methods,
+        ),
+        thermal=models,
+    )
+    return {"audit": audit}
+
+
+def _example_inputs() -> tuple[pl.DataFrame, pl.DataFrame]:
+    coef_rows, sess_rows = [], []
+    for s, temp in enumerate((5.0, 25.0, 45.0)):
+        for p, v in (("b_x", 0.1 + 0.002 * (temp - 25)), ("b_y", -0.05)):
+            coef_rows.append(
+                {
+                    "unit": "u1",
+                    "session": f"s{s}",
+                    "sensor": "acc",
+                    "method": "triad_lm",
+                    "parameter": p,
+                    "value": v,
+                    "se": 1e-3,
+                    "uom": "m/s^2",
+                    "observable": True,
+                    "temp_c": temp,
+                }
+            )
+        sess_rows.append(
+            {
+                "unit": "u1",
+                "session": f"s{s}",
+                "date": f"2026-01-0{s + 1}",
+                "sensor_model": "adxl202_adxrs150",
+                "acc_raw_unit": "duty_cycle",
+                "gyr_raw_unit": "V",
+                "sample_rate_hz": 200.0,
+                "protocol": "eighteen_position",
+                "protocol_yaml": "",
+                "temperature_setpoint_c": temp,
+                "operator": None,
+                "notes": None,
+                "source_hash": "0" * 64,
+            }
+        )
+    return pl.DataFrame(coef_rows, schema=COEFFICIENTS), pl.DataFrame(sess_rows, schema=SESSIONS)
+
+
+def _example_thermal() -> tuple[StageContext, ThermalParams]:
+    coef, sess = _example_inputs()
+    return StageContext(
+        unit="u1", inputs={"sessions": sess, "acc_coefficients": coef}
+    ), ThermalParams()
+
+
+def _example_registry() -> tuple[StageContext, RegistryParams]:
+    coef, sess = _example_inputs()
+    ctx = StageContext(
+        unit=None, inputs={"sessions": sess, "acc_coefficients": coef}, units=("u1",)
+    )
+    return ctx, RegistryParams()
+
+
+def _example_audit() -> tuple[StageContext, AuditStageParams]:
+    coef, sess = _example_inputs()
+    reg = build_registry({"acc_coefficients": coef}, sess)
+    return StageContext(unit=None, inputs={"registry": reg}, units=("u1",)), AuditStageParams()
+
+
+EXAMPLES: dict[str, Callable[[], tuple[StageContext, object]]] = {
+    "thermal.fit": _example_thermal,
+    "fleet.registry": _example_registry,
+    "fleet.audit": _example_audit,
+}
