@@ -8,20 +8,67 @@ Layout (recorded, imported and simulated data alike)::
     datasets/<unit>/<session>/truth.json        simulated sessions only: the simulator's truth
     datasets/<unit>/<session>/protocol.yaml     optional: a user-defined protocol for this session
 
+    datasets/<unit>/<session>/sections.json     optional: labelled sample ranges of the recording
+                                                (imucal-style section lists), ``[{"step", "label",
+                                                "start", "end"}, ...]`` with exclusive ``end``
+
 Unit and session ids are single path components: letters, digits, ``-``, ``_`` and ``.``, not
-starting with ``.`` (so never ``..`` or a path separator).
+starting with ``.`` (so never ``..`` or a path separator). Folders starting with ``.`` are ignored
+by :func:`scan_datasets` (``strapcal import`` builds a session in such a folder, then renames it).
+
+session.yaml
+------------
+A YAML mapping with the keys of :meth:`SessionMeta.to_dict`::
+
+    schema: 1                      # SESSION_SCHEMA_VERSION
+    unit: imu-007                  # must equal the unit folder name
+    session: ferraris-01           # must equal the session folder name
+    date: "2026-12-12"             # ISO 8601 date or datetime of the recording
+    sensor_model: si               # a strapcal.sensors.SENSOR_MODELS name, or a free name
+    raw_units: {acc: m/s^2, gyr: deg/s, temp: degC}
+    sample_rate_hz: 102.4          # nominal rate; the ingest checks it against the timestamps
+    protocol: ferraris             # a shipped or project protocol name (protocol.yaml wins), or "none"
+    temperature_setpoint_c: null   # optional
+    operator: null                 # optional
+    notes: null                    # optional
+    content_hashes: {samples.parquet: <sha256>}   # optional: verified on ingest
+
+``raw_units`` needs ``acc`` and ``gyr`` (``temp`` defaults to ``degC``). For a shipped sensor model the
+declared units must be the model's own; a free sensor name must declare both.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
+import difflib
+import hashlib
 import re
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import yaml
+
+from strapcal.errors import ConfigError
+
 __all__ = [
+    "ACC_UNITS",
+    "GYR_UNITS",
     "ID_PATTERN",
+    "NO_PROTOCOL",
+    "SESSION_FILE",
     "SESSION_SCHEMA_VERSION",
+    "SAMPLES_FILE",
     "SessionMeta",
+    "TEMP_UNITS",
+    "check_raw_units",
+    "dump_session_yaml",
+    "parse_session_yaml",
+    "scan_datasets",
+    "sha256_bytes",
+    "sha256_file",
+    "source_hash",
     "validate_id",
 ]
 
@@ -82,3 +129,308 @@ class SessionMeta:
             "notes": self.notes,
             "content_hashes": dict(sorted(self.content_hashes.items())),
         }
+
+
+SESSION_FILE = "session.yaml"
+SAMPLES_FILE = "samples.parquet"
+
+#: ``protocol`` value of a recording that follows no calibration protocol (e.g. a flight log).
+NO_PROTOCOL = "none"
+
+#: Accepted raw units per channel group.
+ACC_UNITS = ("duty_cycle", "V", "counts", "m/s^2", "g")
+GYR_UNITS = ("V", "counts", "deg/s", "rad/s")
+TEMP_UNITS = ("degC",)
+_UNITS_BY_GROUP = {"acc": ACC_UNITS, "gyr": GYR_UNITS, "temp": TEMP_UNITS}
+
+_REQUIRED = ("unit", "session", "date", "sensor_model", "raw_units", "sample_rate_hz", "protocol")
+_OPTIONAL = ("schema", "temperature_setpoint_c", "operator", "notes", "content_hashes")
+_KEYS = _REQUIRED + _OPTIONAL
+_HEX64 = re.compile(r"^[0-9a-f]{64}$")
+
+
+def _suggest(value: str, choices: Iterable[str]) -> str:
+    close = difflib.get_close_matches(value, list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _type_error(source: str, key: str, want: str, value: object) -> ConfigError:
+    return ConfigError(
+        f"{source}: field {key!r} must be {want}, got {type(value).__name__} {value!r}"
+    )
+
+
+def _opt_str(doc: Mapping[str, Any], key: str, source: str) -> str | None:
+    value = doc.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, str):
+        raise _type_error(source, key, "a string", value)
+    return value
+
+
+def _opt_float(doc: Mapping[str, Any], key: str, source: str) -> float | None:
+    value = doc.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _type_error(source, key, "a number", value)
+    return float(value)
+
+
+def check_raw_units(
+    raw_units: Mapping[str, str], *, sensor_model: str, source: str
+) -> dict[str, str]:
+    """Validate a raw-unit declaration against the accepted units and the sensor model.
+
+    Parameters
+    ----------
+    raw_units
+        ``{"acc": ..., "gyr": ..., "temp": ...}`` (``temp`` optional, defaults to ``degC``).
+    sensor_model
+        The session's sensor model; for a shipped model the units must be the model's own.
+    source
+        What is being checked, for the message (file name or command option).
+
+    Returns
+    -------
+    dict
+        The units with ``temp`` filled in.
+    """
+    from strapcal.sensors import SENSOR_MODELS
+
+    out = dict(raw_units)
+    for group in out:
+        if group not in _UNITS_BY_GROUP:
+            raise ConfigError(
+                f"{source}: unknown raw_units group {group!r}{_suggest(group, _UNITS_BY_GROUP)}; "
+                "use acc, gyr, temp"
+            )
+    out.setdefault("temp", "degC")
+    for group, allowed in _UNITS_BY_GROUP.items():
+        if group not in out:
+            raise ConfigError(
+                f"{source}: raw_units.{group} is missing; declare one of {', '.join(allowed)}"
+            )
+        unit = out[group]
+        if not isinstance(unit, str) or unit not in allowed:
+            hint = _suggest(str(unit), allowed)
+            raise ConfigError(
+                f"{source}: raw_units.{group} {unit!r} is not a known unit{hint}; "
+                f"use one of {', '.join(allowed)}"
+            )
+    model = SENSOR_MODELS.get(sensor_model)
+    if model is not None:
+        for group, conv in (("acc", model.acc), ("gyr", model.gyr)):
+            if out[group] != conv.raw_unit:
+                raise ConfigError(
+                    f"{source}: raw_units.{group} {out[group]!r} does not match sensor model "
+                    f"{sensor_model!r}, which gives {conv.raw_unit!r}; fix raw_units or use a "
+                    "free sensor_model name"
+                )
+    return dict(sorted(out.items()))
+
+
+def parse_session_yaml(
+    text: str | bytes,
+    *,
+    source: str,
+    expect_unit: str | None = None,
+    expect_session: str | None = None,
+) -> SessionMeta:
+    """Parse and validate a session.yaml document.
+
+    Parameters
+    ----------
+    text
+        The document (str or UTF-8 bytes).
+    source
+        The file it came from, named in every error message.
+    expect_unit, expect_session
+        The folder names the document was found under; ``unit``/``session`` must equal them.
+
+    Returns
+    -------
+    SessionMeta
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and field: unknown key (with a did-you-mean), missing field,
+        wrong type, unit/session id that is not a single path component, unknown raw unit.
+
+    Examples
+    --------
+    >>> meta = parse_session_yaml(
+    ...     "unit: imu-1\\nsession: s1\\ndate: '2026-01-02'\\nsensor_model: si\\n"
+    ...     "raw_units: {acc: m/s^2, gyr: deg/s}\\nsample_rate_hz: 100\\nprotocol: none\\n",
+    ...     source="session.yaml")
+    >>> meta.sample_rate_hz, meta.raw_units["temp"]
+    (100.0, 'degC')
+    """
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(
+                f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+            ) from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{source}: invalid YAML{where}: {problem}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(
+            f"{source}: expected a mapping of session fields, got {type(doc).__name__}"
+        )
+    for key in doc:
+        if key not in _KEYS:
+            raise ConfigError(
+                f"{source}: unknown field {key!r}{_suggest(str(key), _KEYS)}; "
+                f"allowed: {', '.join(_KEYS)}"
+            )
+    for key in _REQUIRED:
+        if doc.get(key) is None:
+            raise ConfigError(f"{source}: missing field {key!r}")
+    schema = doc.get("schema", SESSION_SCHEMA_VERSION)
+    if schema != SESSION_SCHEMA_VERSION:
+        raise ConfigError(
+            f"{source}: field 'schema' is {schema!r}; this strapcal reads schema "
+            f"{SESSION_SCHEMA_VERSION}"
+        )
+    ids: dict[str, str] = {}
+    for key, expected in (("unit", expect_unit), ("session", expect_session)):
+        value = doc[key]
+        if not isinstance(value, str | int) or isinstance(value, bool):
+            raise _type_error(source, key, "a string", value)
+        value = str(value)
+        try:
+            validate_id(value, what=f"{key} id")
+        except ValueError as exc:
+            raise ConfigError(f"{source}: field {key!r}: {exc}") from None
+        if expected is not None and value != expected:
+            raise ConfigError(
+                f"{source}: field {key!r} is {value!r} but the folder is {expected!r}; "
+                "make them equal"
+            )
+        ids[key] = value
+    date = doc["date"]
+    if isinstance(date, _dt.date | _dt.datetime):
+        date = date.isoformat()
+    if not isinstance(date, str):
+        raise _type_error(source, "date", "an ISO 8601 date string", date)
+    try:
+        _dt.datetime.fromisoformat(date)
+    except ValueError:
+        raise ConfigError(
+            f"{source}: field 'date' {date!r} is not an ISO 8601 date (e.g. 2026-12-12)"
+        ) from None
+    sensor_model = doc["sensor_model"]
+    if not isinstance(sensor_model, str) or not sensor_model:
+        raise _type_error(source, "sensor_model", "a non-empty string", sensor_model)
+    raw_units = doc["raw_units"]
+    if not isinstance(raw_units, dict):
+        raise _type_error(source, "raw_units", "a mapping like {acc: g, gyr: deg/s}", raw_units)
+    units = check_raw_units(raw_units, sensor_model=sensor_model, source=source)
+    rate = _opt_float(doc, "sample_rate_hz", source)
+    if rate is None or not rate > 0 or rate == float("inf"):
+        raise ConfigError(
+            f"{source}: field 'sample_rate_hz' must be a positive number, got {rate!r}"
+        )
+    protocol = doc["protocol"]
+    if not isinstance(protocol, str) or not protocol:
+        raise _type_error(source, "protocol", "a protocol name", protocol)
+    hashes = doc.get("content_hashes") or {}
+    if not isinstance(hashes, dict):
+        raise _type_error(source, "content_hashes", "a mapping of file name to sha256", hashes)
+    for name, digest in hashes.items():
+        if not isinstance(digest, str) or not _HEX64.match(digest):
+            raise ConfigError(
+                f"{source}: content_hashes[{name!r}] is not a sha256 hex digest: {digest!r}"
+            )
+    return SessionMeta(
+        unit=ids["unit"],
+        session=ids["session"],
+        date=date,
+        sensor_model=sensor_model,
+        raw_units=units,
+        sample_rate_hz=rate,
+        protocol=protocol,
+        temperature_setpoint_c=_opt_float(doc, "temperature_setpoint_c", source),
+        operator=_opt_str(doc, "operator", source),
+        notes=_opt_str(doc, "notes", source),
+        content_hashes={str(k): v for k, v in sorted(hashes.items())},
+    )
+
+
+def dump_session_yaml(meta: SessionMeta) -> str:
+    """The session.yaml text of ``meta`` (fixed key order, block style)."""
+    return yaml.safe_dump(meta.to_dict(), sort_keys=False, default_flow_style=False)
+
+
+def scan_datasets(root: str | Path) -> list[tuple[str, str, Path]]:
+    """The sessions under a ``datasets/`` folder, sorted by unit then session.
+
+    Parameters
+    ----------
+    root
+        The ``datasets/`` folder of a project (a missing folder has no sessions).
+
+    Returns
+    -------
+    list of (unit, session, path)
+        One entry per ``<unit>/<session>/`` folder holding a session.yaml. Folders whose names
+        start with ``.`` are skipped.
+
+    Raises
+    ------
+    ConfigError
+        A unit or session folder name is not a valid id.
+    """
+    root = Path(root)
+    out: list[tuple[str, str, Path]] = []
+    if not root.is_dir():
+        return out
+    for unit_dir in sorted(root.iterdir()):
+        if unit_dir.name.startswith(".") or not unit_dir.is_dir():
+            continue
+        for session_dir in sorted(unit_dir.iterdir()):
+            if session_dir.name.startswith(".") or not session_dir.is_dir():
+                continue
+            if not (session_dir / SESSION_FILE).is_file():
+                continue
+            for name, what in ((unit_dir.name, "unit id"), (session_dir.name, "session id")):
+                try:
+                    validate_id(name, what=what)
+                except ValueError as exc:
+                    raise ConfigError(f"{session_dir}: {exc}; rename the folder") from None
+            out.append((unit_dir.name, session_dir.name, session_dir))
+    return out
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex sha256 of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: str | Path, *, chunk: int = 1 << 20) -> str:
+    """Hex sha256 of a file's content, read in chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def source_hash(files: Mapping[str, bytes]) -> str:
+    """sha256 over the sorted ``(name, sha256(content))`` pairs of a session's files.
+
+    Independent of the order the files are given in; a renamed file changes the hash.
+    """
+    h = hashlib.sha256(b"strapcal-source-hash-v1\n")
+    for name in sorted(files):
+        h.update(f"{name}\0{sha256_bytes(files[name])}\n".encode())
+    return h.hexdigest()

@@ -1,0 +1,386 @@
+"""``strapcal import`` (raw recordings into datasets/<unit>/<session>/) and ``strapcal units``."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["register"]
+
+FORMATS = ("csv", "parquet", "imucal", "imu_tk", "ulog")
+
+
+def _project_protocols(project: Path) -> dict[str, bytes]:
+    folder = project / "protocols"
+    if not folder.is_dir():
+        return {}
+    return {p.stem: p.read_bytes() for p in sorted(folder.glob("*.yaml")) if p.is_file()}
+
+
+def _import(
+    *,
+    src: Path,
+    fmt: str,
+    unit: str,
+    session: str,
+    mapping: str | None,
+    time_unit: str,
+    sample_rate: float | None,
+    sensor_model: str | None,
+    acc_unit: str | None,
+    gyr_unit: str | None,
+    protocol: str | None,
+    operator: str | None,
+    notes: str | None,
+    date: str | None,
+    temperature_setpoint: float | None,
+    gyro_file: Path | None,
+    sections: Path | None,
+    instance: int | None,
+    allow_extra: bool,
+    no_check_rate: bool,
+    project: Path,
+    force: bool,
+) -> tuple[Path, Any, list[str]]:
+    from strapcal import ingest
+    from strapcal.datasets import (
+        NO_PROTOCOL,
+        SAMPLES_FILE,
+        SESSION_FILE,
+        SessionMeta,
+        check_raw_units,
+        dump_session_yaml,
+        sha256_bytes,
+        validate_id,
+    )
+    from strapcal.errors import ConfigError, InputError
+    from strapcal.ingest.session import PROTOCOL_FILE, load_session, resolve_protocol_yaml
+    from strapcal.sensors import SENSOR_MODELS
+
+    for value, what in ((unit, "unit id"), (session, "session id")):
+        try:
+            validate_id(value, what=what)
+        except ValueError as exc:
+            raise ConfigError(f"--{what.split()[0]}: {exc}") from None
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format {fmt!r} is not known; use one of {', '.join(FORMATS)}")
+    misplaced = [
+        opt
+        for opt, value, formats in (
+            ("--mapping", mapping, ("csv", "parquet")),
+            ("--gyro-file", gyro_file, ("imu_tk",)),
+            ("--sections", sections, ("imucal",)),
+            ("--instance", instance, ("ulog",)),
+            ("--allow-extra", allow_extra or None, ("csv", "parquet")),
+        )
+        if value is not None and fmt not in formats
+    ]
+    if misplaced:
+        raise ConfigError(f"{', '.join(misplaced)} does not apply to --format {fmt}")
+    target = project / "datasets" / unit / session
+    if target.exists() and not force:
+        raise ConfigError(f"{target}: session already exists; use --force to replace it")
+    if not src.is_file():
+        raise InputError(f"{src}: no such file")
+    model = SENSOR_MODELS.get(sensor_model or "")
+    acc_u = acc_unit or (model.acc.raw_unit if model else None)
+    gyr_u = gyr_unit or (model.gyr.raw_unit if model else None)
+    opts: dict[str, Any] = {"check_rate": not no_check_rate}
+    if model is not None and fmt in ("csv", "parquet", "imu_tk"):
+        rails = {
+            g: (c.rail_low, c.rail_high)
+            for g, c in (("acc", model.acc), ("gyr", model.gyr))
+            if c.rail_low > float("-inf")
+        }
+        opts["rails"] = rails
+        if model.acc.raw_unit not in ("m/s^2", "g"):
+            opts["unit_check"] = ((model.acc.offset,) * 3, model.acc.scale)
+    if fmt in ("csv", "parquet"):
+        reader = ingest.read_csv if fmt == "csv" else ingest.read_parquet
+        result = reader(
+            src,
+            mapping=ingest.parse_mapping(mapping) if mapping else None,
+            time_unit=time_unit,
+            sample_rate_hz=sample_rate,
+            acc_unit=acc_u or "m/s^2",
+            gyr_unit=gyr_u or "deg/s",
+            allow_extra=allow_extra,
+            **opts,
+        )
+    elif fmt == "imucal":
+        if sample_rate is None:
+            raise ConfigError(
+                "--sample-rate is required for imucal files (they carry a sample index, not "
+                "time); imucal's example session is 102.4 Hz"
+            )
+        result = ingest.read_imucal(
+            src,
+            sections=sections,
+            sample_rate_hz=sample_rate,
+            acc_unit=acc_u,
+            gyr_unit=gyr_u,
+            check_rate=not no_check_rate,
+        )
+    elif fmt == "imu_tk":
+        if gyro_file is None:
+            raise ConfigError("--gyro-file is required for imu_tk (one file per sensor)")
+        result = ingest.read_imu_tk(
+            src,
+            gyro_file,
+            time_unit=time_unit,
+            sample_rate_hz=sample_rate,
+            acc_unit=acc_u or "counts",
+            gyr_unit=gyr_u or "counts",
+            **opts,
+        )
+    else:
+        result = ingest.read_ulog(
+            src, instance=instance, sample_rate_hz=sample_rate, check_rate=not no_check_rate
+        )
+    if sensor_model is None:
+        units = (result.raw_units["acc"], result.raw_units["gyr"])
+        known = [n for n, m in SENSOR_MODELS.items() if (m.acc.raw_unit, m.gyr.raw_unit) == units]
+        sensor_model = result.sensor_model or (known[0] if len(known) == 1 else "custom")
+    raw_units = check_raw_units(result.raw_units, sensor_model=sensor_model, source="import")
+    protocol_file: bytes | None = None
+    if protocol is None:
+        protocol = "ferraris" if result.sections is not None else NO_PROTOCOL
+    elif protocol.endswith((".yaml", ".yml")) and Path(protocol).is_file():
+        from strapcal import protocols
+
+        protocol_file = Path(protocol).read_bytes()
+        protocol = protocols.parse(protocol_file.decode("utf-8"), source=protocol).name
+    project_protocols = _project_protocols(project)
+    resolve_protocol_yaml(
+        protocol,
+        session_protocol=protocol_file,
+        project_protocols=project_protocols,
+        source=f"datasets/{unit}/{session}",
+    )
+    from strapcal.pipeline.store import parquet_bytes
+
+    files: dict[str, bytes] = {SAMPLES_FILE: parquet_bytes(result.samples)}
+    if result.sections is not None:
+        files["sections.json"] = (json.dumps(result.sections.to_dicts(), indent=1) + "\n").encode()
+    if protocol_file is not None:
+        files[PROTOCOL_FILE] = protocol_file
+    meta = SessionMeta(
+        unit=unit,
+        session=session,
+        date=date or _dt.datetime.now(_dt.UTC).date().isoformat(),
+        sensor_model=sensor_model,
+        raw_units=raw_units,
+        sample_rate_hz=result.sample_rate_hz,
+        protocol=protocol,
+        temperature_setpoint_c=temperature_setpoint,
+        operator=operator,
+        notes=notes,
+        content_hashes={k: sha256_bytes(v) for k, v in sorted(files.items())},
+    )
+    files[SESSION_FILE] = dump_session_yaml(meta).encode()
+    # what the pipeline will read must pass the ingest stage's own checks
+    load_session(
+        files,
+        unit=unit,
+        session=session,
+        project_protocols=project_protocols,
+        check_rate=not no_check_rate,
+    )
+    _write_atomic(target, files, force=force)
+    return target, result, list(result.warnings)
+
+
+def _write_atomic(target: Path, files: dict[str, bytes], *, force: bool) -> None:
+    """Write ``files`` into a hidden sibling folder, fsync, then rename it to ``target``."""
+    unit_dir = target.parent
+    created_unit = not unit_dir.exists()
+    unit_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=unit_dir))
+    old: Path | None = None
+    try:
+        for name, data in files.items():
+            path = tmp / name
+            with open(path, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        if target.exists():
+            if not force:
+                from strapcal.errors import ConfigError
+
+                raise ConfigError(f"{target}: session already exists; use --force to replace it")
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=unit_dir))
+            os.rename(target, old / "s")
+        os.rename(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and (old / "s").exists() and not target.exists():
+            os.rename(old / "s", target)
+        if created_unit and unit_dir.exists() and not any(unit_dir.iterdir()):
+            unit_dir.rmdir()
+        raise
+    finally:
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def list_units(project: Path) -> list[dict[str, Any]]:
+    """One entry per unit: its sessions with protocol, date, samples and duration."""
+    import polars as pl
+
+    from strapcal.datasets import SAMPLES_FILE, SESSION_FILE, parse_session_yaml, scan_datasets
+    from strapcal.errors import InputError
+
+    units: dict[str, list[dict[str, Any]]] = {}
+    for unit, session, path in scan_datasets(project / "datasets"):
+        meta = parse_session_yaml(
+            (path / SESSION_FILE).read_bytes(),
+            source=str(path / SESSION_FILE),
+            expect_unit=unit,
+            expect_session=session,
+        )
+        samples_path = path / SAMPLES_FILE
+        try:
+            stats = (
+                pl.scan_parquet(samples_path)
+                .select(pl.len().alias("n"), (pl.col("t").max() - pl.col("t").min()).alias("d"))
+                .collect()
+                .row(0)
+            )
+        except Exception as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise InputError(f"{samples_path}: cannot read ({first})") from None
+        units.setdefault(unit, []).append(
+            {
+                "session": session,
+                "protocol": meta.protocol,
+                "date": meta.date,
+                "sensor_model": meta.sensor_model,
+                "sample_rate_hz": meta.sample_rate_hz,
+                "samples": int(stats[0]),
+                "duration_s": float(stats[1]) if stats[1] is not None else 0.0,
+            }
+        )
+    return [{"unit": u, "sessions": s} for u, s in sorted(units.items())]
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``import`` and ``units`` to the CLI."""
+
+    @app.command("import")
+    def import_cmd(
+        src: Annotated[Path, typer.Argument(help="The raw file (accelerometer file for imu_tk).")],
+        fmt: Annotated[
+            str, typer.Option("--format", help="csv | parquet | imucal | imu_tk | ulog")
+        ],
+        unit: Annotated[str, typer.Option("--unit", help="Unit id (folder name).")],
+        session: Annotated[str, typer.Option("--session", help="Session id (folder name).")],
+        mapping: Annotated[
+            str | None, typer.Option(help="Column mapping target=column,... (csv/parquet).")
+        ] = None,
+        time_unit: Annotated[str, typer.Option(help="s | ms | us | ns | index")] = "s",
+        sample_rate: Annotated[float | None, typer.Option(help="Declared sample rate, Hz.")] = None,
+        sensor_model: Annotated[
+            str | None, typer.Option(help="Shipped model or free name.")
+        ] = None,
+        acc_unit: Annotated[
+            str | None, typer.Option(help="duty_cycle | V | counts | m/s^2 | g")
+        ] = None,
+        gyr_unit: Annotated[str | None, typer.Option(help="V | counts | deg/s | rad/s")] = None,
+        protocol: Annotated[
+            str | None, typer.Option(help="Protocol name, or a protocol .yaml file to copy.")
+        ] = None,
+        operator: Annotated[str | None, typer.Option()] = None,
+        notes: Annotated[str | None, typer.Option()] = None,
+        date: Annotated[
+            str | None, typer.Option(help="ISO date of the recording (default today).")
+        ] = None,
+        temperature_setpoint: Annotated[float | None, typer.Option(help="Set-point, degC.")] = None,
+        gyro_file: Annotated[Path | None, typer.Option(help="imu_tk: the gyro file.")] = None,
+        sections: Annotated[
+            Path | None, typer.Option(help="imucal: the section list JSON.")
+        ] = None,
+        instance: Annotated[int | None, typer.Option(help="ulog: sensor instance.")] = None,
+        allow_extra: Annotated[bool, typer.Option(help="Ignore unmapped columns.")] = False,
+        no_check_rate: Annotated[
+            bool, typer.Option(help="Do not refuse a rate the timestamps contradict.")
+        ] = False,
+        project: Annotated[Path, typer.Option(help="Project folder.")] = Path("."),
+        force: Annotated[bool, typer.Option(help="Replace an existing session.")] = False,
+    ) -> None:
+        """Import a raw recording as datasets/UNIT/SESSION/ (samples.parquet + session.yaml)."""
+        from strapcal.cli._common import fail
+        from strapcal.errors import StrapcalError
+
+        try:
+            target, result, warnings = _import(
+                src=src,
+                fmt=fmt,
+                unit=unit,
+                session=session,
+                mapping=mapping,
+                time_unit=time_unit,
+                sample_rate=sample_rate,
+                sensor_model=sensor_model,
+                acc_unit=acc_unit,
+                gyr_unit=gyr_unit,
+                protocol=protocol,
+                operator=operator,
+                notes=notes,
+                date=date,
+                temperature_setpoint=temperature_setpoint,
+                gyro_file=gyro_file,
+                sections=sections,
+                instance=instance,
+                allow_extra=allow_extra,
+                no_check_rate=no_check_rate,
+                project=project,
+                force=force,
+            )
+        except StrapcalError as exc:
+            fail(str(exc))
+        except OSError as exc:
+            fail(f"{exc.filename or src}: {exc.strerror or exc}")
+        for w in warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        n = result.samples.height
+        print(
+            f"imported {n} samples ({result.sample_rate_hz:.6g} Hz) into {target}",
+            file=sys.stderr,
+        )
+
+    @app.command("units")
+    def units_cmd(
+        json_out: Annotated[bool, typer.Option("--json", help="JSON on stdout.")] = False,
+        project: Annotated[Path, typer.Option(help="Project folder.")] = Path("."),
+    ) -> None:
+        """List the units in datasets/ and their sessions."""
+        from strapcal.cli._common import fail
+        from strapcal.errors import StrapcalError
+
+        try:
+            units = list_units(project)
+        except StrapcalError as exc:
+            fail(str(exc))
+        if json_out:
+            print(json.dumps(units, indent=2))
+            return
+        if not units:
+            print(f"no units in {project / 'datasets'}", file=sys.stderr)
+            return
+        header = f"{'unit':<16} {'session':<20} {'protocol':<18} {'date':<12} {'samples':>9} {'duration':>10}"
+        print(header)
+        for u in units:
+            for s in u["sessions"]:
+                print(
+                    f"{u['unit']:<16} {s['session']:<20} {s['protocol']:<18} {s['date'][:12]:<12} "
+                    f"{s['samples']:>9} {s['duration_s']:>9.1f}s"
+                )
