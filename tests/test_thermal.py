@@ -120,3 +120,15 @@ def test_ramp_points_windows_and_directions() -> None:
     model = fit_thermal_model(acc_x, unit="u1")
     fit = model.fits[("acc", "ramp", "acc_x", "all")]
     assert fit.order == 1 and fit.coef[1] == pytest.approx(1e-3, rel=1e-6)
+
+
+def test_model_survives_the_table_round_trip() -> None:
+    from strapcal.thermal import models_from_frame
+
+    temps = [0.0, 15.0, 30.0, 45.0, 60.0]
+    heat = _coeff_rows(temps, [0.1 + 0.001 * t + 1e-5 * t * t for t in temps], direction="heating")
+    cool = _coeff_rows(temps, [0.1 + 0.001 * t + 0.002 for t in temps], direction="cooling")
+    model = fit_thermal_model(pl.concat([heat, cool]), unit="u9")
+    back = models_from_frame(model.to_frame())["u9"]
+    assert back.fits == model.fits
+    assert back.hysteresis == model.hysteresis

@@ -193,8 +193,13 @@ def audit_fleet(
     *,
     params: AuditParams | None = None,
     thermal: Mapping[str, ThermalModel] | None = None,
+    temp_c: float | None = None,
 ) -> pl.DataFrame:
-    """Audit every unit's latest calibration (see module docstring); rows in :data:`AUDIT`."""
+    """Audit every unit's latest calibration (see module docstring); rows in :data:`AUDIT`.
+
+    ``temp_c``: the temperature at which each unit's own temperature model is evaluated (e.g.
+    today's operating temperature); by default the temperature of the latest calibration.
+    """
     p = params or AuditParams()
     reg = registry.filter(pl.col("method").is_in(list(p.methods)) & pl.col("value").is_not_null())
     if reg.height == 0:
@@ -231,16 +236,17 @@ def audit_fleet(
             out.append(_row(r, "history", float(r["h_mean"]), float(z), bool(flagged), reason))
         model = (thermal or {}).get(str(r["unit"]))
         key = (str(r["sensor"]), str(r["method"]), str(r["parameter"]), "all")
-        if model is not None and key in model.fits and r["temp_c"] is not None:
+        at = temp_c if temp_c is not None else r["temp_c"]
+        if model is not None and key in model.fits and at is not None:
             ref, ref_se, inside = model.evaluate(
-                sensor=key[0], method=key[1], parameter=key[2], temp_c=float(r["temp_c"])
+                sensor=key[0], method=key[1], parameter=key[2], temp_c=float(at)
             )
             denom = math.sqrt(se**2 + ref_se**2)
             z = (value - ref) / denom if denom > 0 else 0.0
             flagged = abs(z) > p.k
             reason = ""
             if flagged:
-                reason = f"{z:+.1f} sigma from the unit's temperature model at {r['temp_c']:.1f} C"
+                reason = f"{z:+.1f} sigma from the unit's temperature model at {float(at):.1f} C"
             if not inside:
                 reason = (reason + "; " if reason else "") + "temperature outside the model's range"
             out.append(_row(r, "thermal", ref, z, bool(flagged), reason))

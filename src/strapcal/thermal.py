@@ -43,6 +43,7 @@ __all__ = [
     "ThermalModel",
     "fit_polynomial",
     "fit_thermal_model",
+    "models_from_frame",
     "ramp_points",
 ]
 
@@ -65,6 +66,7 @@ THERMAL: dict[str, pl.DataType] = {
     "n_points": pl.Int32(),
     "coef": pl.List(pl.Float64()),
     "coef_se": pl.List(pl.Float64()),
+    "coef_cov": pl.List(pl.Float64()),  # row-major (order+1)^2 covariance of coef
     "residual_rms": pl.Float64(),
     "raw_rms": pl.Float64(),
     "hysteresis": pl.Float64(),  # nullable: only on the "all" row when both directions exist
@@ -96,7 +98,7 @@ class PolyFit:
     n_points: int
     residual_rms: float
     raw_rms: float
-    bic: tuple[float, ...]
+    bic: tuple[float, ...] = field(default=(), compare=False)
 
     def evaluate(self, temp_c: float | Sequence[float] | np.ndarray) -> np.ndarray:
         """The fitted value at ``temp_c`` (no range check; see :meth:`ThermalModel.evaluate`)."""
@@ -264,6 +266,7 @@ class ThermalModel:
                     "n_points": fit.n_points,
                     "coef": list(fit.coef),
                     "coef_se": list(fit.coef_se),
+                    "coef_cov": [x for row in fit.cov for x in row],
                     "residual_rms": fit.residual_rms,
                     "raw_rms": fit.raw_rms,
                     "hysteresis": (
@@ -451,3 +454,34 @@ def ramp_points(
             )
         )
     return pl.concat(rows)
+
+
+def models_from_frame(frame: pl.DataFrame) -> dict[str, ThermalModel]:
+    """Rebuild per-unit :class:`ThermalModel` objects from a :data:`THERMAL` table."""
+    models: dict[str, ThermalModel] = {}
+    for (unit,), g in frame.sort("unit").group_by("unit", maintain_order=True):
+        fits: dict[tuple[str, str, str, str], PolyFit] = {}
+        hyst: dict[tuple[str, str, str], float] = {}
+        uom: dict[tuple[str, str, str], str] = {}
+        for r in g.iter_rows(named=True):
+            n = int(r["order"]) + 1
+            flat = list(r["coef_cov"])
+            key3 = (str(r["sensor"]), str(r["method"]), str(r["parameter"]))
+            fits[(*key3, str(r["direction"]))] = PolyFit(
+                order=n - 1,
+                t_ref=float(r["t_ref_c"]),
+                coef=tuple(r["coef"]),
+                coef_se=tuple(r["coef_se"]),
+                cov=tuple(tuple(flat[i * n : (i + 1) * n]) for i in range(n)),
+                t_min=float(r["t_min_c"]),
+                t_max=float(r["t_max_c"]),
+                n_points=int(r["n_points"]),
+                residual_rms=float(r["residual_rms"]),
+                raw_rms=float(r["raw_rms"]),
+                bic=(),
+            )
+            if r["hysteresis"] is not None:
+                hyst[key3] = float(r["hysteresis"])
+            uom[key3] = str(r["uom"])
+        models[str(unit)] = ThermalModel(unit=str(unit), fits=fits, hysteresis=hyst, uom=uom)
+    return models

@@ -11,7 +11,7 @@ from strapcal.audit import AUDIT, REGISTRY, AuditParams, audit_fleet, build_regi
 from strapcal.errors import FitError
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS, SESSIONS
-from strapcal.thermal import THERMAL, ThermalModel, fit_thermal_model
+from strapcal.thermal import THERMAL, ThermalModel, fit_thermal_model, models_from_frame
 
 __all__ = ["AuditStageParams", "RegistryParams", "ThermalParams"]
 
@@ -157,33 +157,6 @@ class AuditStageParams:
         AuditParams(k=self.k, robust_k=self.robust_k)
 
 
-def _thermal_models(frame: pl.DataFrame) -> dict[str, ThermalModel]:
-    """Rebuild per-unit models from the THERMAL table (fits only; enough for evaluation)."""
-    from strapcal.thermal import PolyFit
-
-    models: dict[str, ThermalModel] = {}
-    for unit, g in frame.group_by("unit", maintain_order=True):
-        fits = {}
-        for r in g.iter_rows(named=True):
-            n = int(r["order"]) + 1
-            se = list(r["coef_se"])
-            fits[(r["sensor"], r["method"], r["parameter"], r["direction"])] = PolyFit(
-                order=int(r["order"]),
-                t_ref=float(r["t_ref_c"]),
-                coef=tuple(r["coef"]),
-                coef_se=tuple(se),
-                cov=tuple(tuple(se[i] ** 2 if i == j else 0.0 for j in range(n)) for i in range(n)),
-                t_min=float(r["t_min_c"]),
-                t_max=float(r["t_max_c"]),
-                n_points=int(r["n_points"]),
-                residual_rms=float(r["residual_rms"]),
-                raw_rms=float(r["raw_rms"]),
-                bic=(),
-            )
-        models[str(unit[0])] = ThermalModel(unit=str(unit[0]), fits=fits)
-    return models
-
-
 @stage(
     "fleet.audit",
     params=AuditStageParams,
@@ -197,7 +170,7 @@ def fleet_audit(ctx: StageContext, params: AuditStageParams) -> dict[str, pl.Dat
     """Flag units whose latest calibration drifted from their history, model or fleet."""
     thermal = ctx.inputs.get("thermal")
     models = (
-        _thermal_models(thermal) if isinstance(thermal, pl.DataFrame) and thermal.height else {}
+        models_from_frame(thermal) if isinstance(thermal, pl.DataFrame) and thermal.height else {}
     )
     audit = audit_fleet(
         ctx.table("registry"),
