@@ -1,0 +1,190 @@
+"""``strapcal calibrate`` end to end on synthetic recordings with known coefficients."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from strapcal.cli import app
+from strapcal.models import ACC_PARAMS, G0, GYR_PARAMS, acc_inverse, gyr_inverse
+from strapcal.protocols.loader import get as get_protocol
+
+RATE_HZ = 100.0
+P_ACC = np.array([0.01, -0.02, 0.015, 0.04, -0.03, 0.05, 0.01, -0.005, 0.02, 1e-3, -2e-3, 5e-4])
+Q_GYR = np.array([0.01, 0.02, -0.01, -0.02, 0.005, 0.015, 0.5, -0.8, 1.2, 0.01, -0.02, 0.03])
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    omega = np.arccos(np.clip(a @ b, -1.0, 1.0))
+    if omega < 1e-9:
+        return np.tile(a, (len(s), 1))
+    if abs(omega - np.pi) < 1e-6:  # opposite poses: go through a perpendicular direction
+        mid = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        mid /= np.linalg.norm(mid)
+        half = len(s) // 2
+        return np.vstack([_slerp(a, mid, s[:half] * 2), _slerp(mid, b, s[half:] * 2 - 1)])
+    return (np.sin((1 - s) * omega)[:, None] * a + np.sin(s * omega)[:, None] * b) / np.sin(omega)
+
+
+def _recording(dirs, *, rates=None, seed=0, saturate=False):
+    """Static (or spinning) poses joined by 1 s slews; returns an SI samples frame."""
+    rng = np.random.default_rng(seed)
+    f_p, w_p = [], []
+    hold = int(2.0 * RATE_HZ)
+    slew = int(1.0 * RATE_HZ)
+    for k, d in enumerate(dirs):
+        d = np.asarray(d, float) / np.linalg.norm(d)
+        if rates is not None:
+            f_p.append(np.tile(G0 * d, (hold // 2, 1)))  # still before spinning
+            w_p.append(np.zeros((hold // 2, 3)))
+            ramp = np.linspace(0, 1, slew // 2)[:, None]
+            for block in (ramp, np.ones((int(3.0 * RATE_HZ), 1)), ramp[::-1]):
+                f_p.append(np.tile(G0 * d, (len(block), 1)))
+                w_p.append(block * rates * d)
+        else:
+            f_p.append(np.tile(G0 * d, (hold, 1)))
+            w_p.append(np.zeros((hold, 3)))
+        nxt = np.asarray(dirs[(k + 1) % len(dirs)], float)
+        nxt /= np.linalg.norm(nxt)
+        s = 0.5 - 0.5 * np.cos(np.linspace(0, np.pi, slew))
+        path = _slerp(d, nxt, s)
+        f_p.append(G0 * path)
+        w_p.append(np.tile(40.0 * np.cross(d, nxt + 0.3), (slew, 1)))
+    fp, wp = np.vstack(f_p), np.vstack(w_p)
+    acc = acc_inverse(P_ACC, fp) + rng.normal(0, 0.01, fp.shape)
+    gyr = gyr_inverse(Q_GYR, wp) + rng.normal(0, 0.05, wp.shape)
+    if saturate:
+        acc = np.clip(acc, -2.0, 2.0)
+    n = len(acc)
+    return pl.DataFrame(
+        {
+            "t": np.arange(n) / RATE_HZ,
+            **{f"acc_{a}": acc[:, i] for i, a in enumerate("xyz")},
+            **{f"gyr_{a}": gyr[:, i] for i, a in enumerate("xyz")},
+            "temp_c": np.full(n, 25.0),
+        }
+    )
+
+
+def _dirs(name: str) -> list:
+    return [s.gravity for s in get_protocol(name).steps]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rec")
+    acc = root / "eighteen.csv"
+    _recording(_dirs("eighteen_position"), seed=1).write_csv(acc)
+    gyr = root / "rate.parquet"
+    _recording(_dirs("eighteen_rate"), rates=100.0, seed=2).write_parquet(gyr)
+    return acc, gyr
+
+
+def _run(*args):
+    """Invoke ``strapcal calibrate`` with ``args``."""
+    return CliRunner().invoke(app, ["calibrate", *map(str, args)])
+
+
+def test_calibrate_json_recovers_truth(files):
+    acc, gyr = files
+    res = _run(acc, "--protocol", "eighteen_position", "--gyro-file", gyr, "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert set(doc) == {"coefficients", "segments", "residuals"}
+    coeffs = {(c["sensor"], c["method"], c["parameter"]): c for c in doc["coefficients"]}
+    for i, p in enumerate(ACC_PARAMS):
+        c = coeffs[("acc", "triad_lm", p)]
+        assert c["observable"] and abs(c["value"] - P_ACC[i]) < 5 * c["se"] + 1e-6, (p, c)
+    for i, p in enumerate(GYR_PARAMS):
+        c = coeffs[("gyr", "triad_lm", p)]
+        assert c["observable"], p  # vector residual: spin axis along gravity
+        assert abs(c["value"] - Q_GYR[i]) < 5 * c["se"] + 2e-3, (p, c)
+    static = [s for s in doc["segments"] if s["kind"] == "static" and s["rejected"] is None]
+    assert len(static) >= 18
+    cal = np.array([s["calibrated_mean"] for s in static])
+    np.testing.assert_allclose(np.linalg.norm(cal, axis=1), G0, atol=0.01)
+    assert (
+        doc["residuals"]["acc"]["triad_lm"]["rms_after"]
+        < doc["residuals"]["acc"]["triad_lm"]["rms_before"]
+    )
+
+
+def test_calibrate_simulated_paper_unit_in_raw_units(tmp_path):
+    """Duty cycle and volts from the full simulator, 1 s poses as the protocol prescribes."""
+    from strapcal.sensors import get_sensor_model
+    from strapcal.sim import SimOptions, draw_unit, equivalent_triad, get_preset, simulate_session
+
+    unit = draw_unit(get_preset("paper"), unit="cli-unit", seed=3)
+    opts = SimOptions(thermal=False)
+    sess = simulate_session(
+        unit, get_protocol("eighteen_position"), session="a", seed=3, options=opts
+    )
+    path = tmp_path / "paper.parquet"
+    sess.samples.drop("step").write_parquet(path)
+    res = _run(
+        path, "--protocol", "eighteen_position", "--sensor-preset", "adxl202_adxrs150", "--json"
+    )
+    assert res.exit_code == 0, res.stderr
+    model = get_sensor_model("adxl202_adxrs150")
+    p_true, _ = equivalent_triad(
+        unit,
+        acc_sf=(model.acc.scale,) * 3,
+        acc_braw=(model.acc.offset,) * 3,
+        gyr_sf=(model.gyr.scale,) * 3,
+        gyr_braw=(model.gyr.offset,) * 3,
+    )
+    doc = json.loads(res.stdout)
+    got = {c["parameter"]: c for c in doc["coefficients"] if c["method"] == "triad_lm"}
+    for i, p in enumerate(ACC_PARAMS):
+        assert abs(got[p]["value"] - p_true[i]) < 4.5 * got[p]["se"], (p, got[p], p_true[i])
+
+
+def test_calibrate_table_output(files):
+    acc, _ = files
+    res = _run(acc, "--protocol", "eighteen_position")
+    assert res.exit_code == 0, res.output
+    assert "theta_yz" in res.stdout and "paper_one_step" in res.stdout
+
+
+def test_calibrate_errors_are_one_line(tmp_path):
+    few = tmp_path / "few.csv"
+    _recording(_dirs("eighteen_position")[:4], seed=3).write_csv(few)
+    res = _run(few, "--protocol", "eighteen_position", "--json")
+    assert (
+        res.exit_code != 0
+        and "distinct" in res.stderr
+        and len(res.stderr.strip().splitlines()) == 1
+    )
+    # eight poses in the horizontal plane of the unit: coplanar, with a protocol that commands them
+    plane = [[float(np.cos(a)), float(np.sin(a)), 0.0] for a in np.linspace(0, 2 * np.pi, 8, False)]
+    flat_protocol = tmp_path / "flat.yaml"
+    steps = "".join(
+        f"  - {{kind: static, duration_s: 2, gravity: [{v[0]:.12f}, {v[1]:.12f}, 0.0]}}\n"
+        for v in plane
+    )
+    flat_protocol.write_text(
+        f"name: flat\nversion: 1\ndescription: coplanar poses\nsensor: acc\nsteps:\n{steps}"
+    )
+    flat = tmp_path / "flat.csv"
+    _recording(plane, seed=4).write_csv(flat)
+    res = _run(flat, "--protocol", flat_protocol, "--json")
+    assert res.exit_code != 0 and "coplanar" in res.stderr, res.stderr
+    # counts at three times the nominal scale: every pose drives an axis into the rails
+    sat = tmp_path / "sat.csv"
+    counts = _recording(_dirs("eighteen_position"), seed=5).with_columns(
+        [(pl.col(f"acc_{a}") / G0 * 16384 * 3).clip(-32768, 32767).round() for a in "xyz"]
+        + [(pl.col(f"gyr_{a}") * 131).round() for a in "xyz"]
+    )
+    counts.write_csv(sat)
+    res = _run(sat, "--protocol", "eighteen_position", "--json", "--sensor-preset", "mpu6050")
+    assert res.exit_code != 0 and "saturated" in res.stderr, res.stderr
+    bad = tmp_path / "bad.csv"
+    pl.DataFrame({"t": [0.0, 0.01], "acc_x": [0.0, 0.0]}).write_csv(bad)
+    res = _run(bad, "--protocol", "eighteen_position", "--json")
+    assert res.exit_code != 0 and "missing columns" in res.stderr
+    res = _run(few, "--protocol", "eighteen_position", "--raw-units", "acc=counts,gyr=deg/s")
+    assert res.exit_code != 0 and "--sensor-preset" in res.stderr
