@@ -1,0 +1,391 @@
+"""The Python API of strapcal; the CLI is a thin layer over these calls.
+
+Engine part: :func:`init_project`, :func:`load_project`, :func:`run`, :func:`status`, :func:`dag`,
+:func:`show`, :func:`gc`, :func:`params_diff`, :func:`metrics_diff`.
+
+Example
+-------
+>>> import strapcal.api as api                       # doctest: +SKIP
+>>> project = api.load_project(project="my-imus")   # doctest: +SKIP
+>>> report = api.run(project=project, jobs=2)       # doctest: +SKIP
+>>> report.executed                                  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from strapcal.errors import ConfigError, StrapcalError
+from strapcal.pipeline.config import PIPELINE_FILE, Pipeline, load_pipeline
+from strapcal.pipeline.executors import EXECUTORS, ExecutorKind
+from strapcal.pipeline.lockfile import LOCK_FILE, read_lock, read_lock_text
+from strapcal.pipeline.runner import (
+    InstanceStatus,
+    RunReport,
+    build_instances,
+    run_pipeline,
+    status_pipeline,
+)
+from strapcal.pipeline.store import STATE_DIR, TMP_PREFIX, read_parquet_bytes, sha256_bytes
+
+__all__ = [
+    "DiffRow",
+    "GcReport",
+    "InstanceStatus",
+    "Pipeline",
+    "RunReport",
+    "ShowResult",
+    "dag",
+    "gc",
+    "init_project",
+    "load_project",
+    "metrics_diff",
+    "params_diff",
+    "run",
+    "show",
+    "status",
+]
+
+
+def _as_pipeline(project: Pipeline | str | os.PathLike[str] | None) -> Pipeline:
+    if isinstance(project, Pipeline):
+        return project
+    return load_pipeline(Path(project) if project is not None else Path.cwd())
+
+
+def init_project(*, path: str | os.PathLike[str]) -> Path:
+    """Create a project scaffold in ``path`` (a copy of ``strapcal/templates/project/``).
+
+    Raises
+    ------
+    ConfigError
+        If ``path`` already holds a pipeline.yaml, or is a non-directory.
+    """
+    dest = Path(path)
+    if dest.exists() and not dest.is_dir():
+        raise ConfigError(f"{dest} exists and is not a directory")
+    if (dest / PIPELINE_FILE).exists():
+        raise ConfigError(f"{dest / PIPELINE_FILE} already exists: refusing to overwrite a project")
+    template = resources.files("strapcal") / "templates" / "project"
+    files: list[tuple[str, bytes]] = []
+
+    def walk(node: Any, rel: str) -> None:
+        for child in sorted(node.iterdir(), key=lambda c: c.name):
+            if child.name == "__pycache__":
+                continue
+            crel = f"{rel}{child.name}"
+            if child.is_dir():
+                walk(child, crel + "/")
+            else:
+                files.append((crel, child.read_bytes()))
+
+    walk(template, "")
+    for rel, _ in files:
+        if (dest / rel).exists():
+            raise ConfigError(f"{dest / rel} already exists: init needs an empty directory")
+    for rel, data in files:
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+    return dest
+
+
+def load_project(*, project: str | os.PathLike[str] | None = None) -> Pipeline:
+    """Load and validate ``<project>/pipeline.yaml`` (default: the current directory)."""
+    return _as_pipeline(project)
+
+
+def run(
+    *,
+    project: Pipeline | str | os.PathLike[str] | None = None,
+    targets: tuple[str, ...] | list[str] = (),
+    jobs: int | None = None,
+    executor: ExecutorKind = "processes",
+    address: str | None = None,
+    force: bool = False,
+    dry_run: bool = False,
+    keep_going: bool = False,
+    quiet: bool = False,
+) -> RunReport:
+    """Bring ``targets`` (``stage`` or ``stage@UNIT``; default: everything) up to date.
+
+    Parameters
+    ----------
+    jobs
+        Worker count for ``processes`` and a local dask cluster (default: CPU count).
+    executor
+        ``"inline"`` (in this process), ``"processes"`` (default) or ``"dask"``.
+    address
+        dask scheduler address; without it a ``LocalCluster`` is started.
+    force
+        Recompute the targets even when cached (their upstream is reused).
+    dry_run
+        Report what would run and why; change nothing.
+    keep_going
+        Continue with the other instances after a failure.
+
+    Returns
+    -------
+    RunReport
+        ``executed``, ``cached``, ``failed`` (instance -> one-line error), ``skipped``.
+    """
+    if executor not in EXECUTORS:
+        raise ConfigError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"-j {jobs}: the number of jobs must be at least 1")
+    pipe = _as_pipeline(project)
+    return run_pipeline(
+        pipe,
+        targets=targets,
+        executor=executor,
+        jobs=jobs,
+        address=address,
+        force=force,
+        dry_run=dry_run,
+        keep_going=keep_going,
+        quiet=quiet,
+    )
+
+
+def status(
+    *, project: Pipeline | str | os.PathLike[str] | None = None, targets: tuple[str, ...] = ()
+) -> list[InstanceStatus]:
+    """Per instance: ``"up to date"`` or ``"stale"`` with reasons (vs the cache and pipeline.lock)."""
+    return status_pipeline(_as_pipeline(project), targets=targets)
+
+
+def dag(*, project: Pipeline | str | os.PathLike[str] | None = None, mermaid: bool = False) -> str:
+    """The stage graph as text (``upstream -> stage``) or as a Mermaid flowchart."""
+    pipe = _as_pipeline(project)
+    if mermaid:
+        lines = ["graph TD"]
+        for name in pipe.order:
+            decl = pipe.stages[name]
+            shape = f'{name}["{name}<br/>{decl.uses} ({decl.fanout})"]'
+            lines.append(f"    {shape}")
+        for name in pipe.order:
+            for dep in pipe.stages[name].deps:
+                lines.append(f"    {dep.stage} -->|{dep.output}| {name}")
+        return "\n".join(lines) + "\n"
+    lines = []
+    for name in pipe.order:
+        decl = pipe.stages[name]
+        fan = "foreach units" if decl.fanout == "foreach" else "collect units"
+        deps = ", ".join(f"{d.role}={d.stage}.{d.output}" for d in decl.deps) or "-"
+        lines.append(f"{name}  [{decl.uses}, {fan}]  <- {deps}")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class ShowResult:
+    """One cached output of an instance, as recorded in pipeline.lock."""
+
+    instance: str
+    output: str
+    path: Path
+    hash: str
+    kind: str  # "table" | "blob"
+    schema: dict[str, str]
+    rows: int | None
+    head: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "instance": self.instance,
+            "output": self.output,
+            "path": str(self.path),
+            "hash": self.hash,
+            "kind": self.kind,
+            "schema": self.schema,
+            "rows": self.rows,
+        }
+
+
+def show(
+    *,
+    project: Pipeline | str | os.PathLike[str] | None = None,
+    instance: str,
+    output: str | None = None,
+    n: int = 5,
+) -> ShowResult:
+    """Schema, head and object path of ``output`` (default: the first) of ``instance``."""
+    pipe = _as_pipeline(project)
+    instances = build_instances(pipe)
+    if instance not in instances:
+        import difflib
+
+        close = difflib.get_close_matches(instance, list(instances), n=3)
+        hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+        raise ConfigError(
+            f"no instance {instance!r} (use STAGE@UNIT, or STAGE for collect stages){hint}"
+        )
+    entry = read_lock(pipe.root)["instances"].get(instance)
+    if entry is None:
+        raise ConfigError(
+            f"{instance} has not been run yet (no entry in {LOCK_FILE}): run 'strapcal run {instance}'"
+        )
+    outs: dict[str, str] = entry.get("outputs", {})
+    name = output or next(iter(instances[instance].decl.spec.outputs))
+    if name not in outs:
+        raise ConfigError(f"{instance} has no output {name!r} (outputs: {', '.join(sorted(outs))})")
+    digest = outs[name]
+    stage_dir = pipe.root / "stages" / instances[instance].decl.name / digest[:2]
+    matches = sorted(stage_dir.glob(f"{digest}.*")) if stage_dir.is_dir() else []
+    if not matches:
+        raise ConfigError(
+            f"{instance} output {name!r}: object {digest[:12]} is missing; run 'strapcal run {instance}'"
+        )
+    path = matches[0]
+    data = path.read_bytes()
+    if sha256_bytes(data) != digest:
+        raise ConfigError(
+            f"{path}: object is corrupted; run 'strapcal run {instance}' to recompute"
+        )
+    if path.suffix == ".parquet":
+        frame = read_parquet_bytes(data)
+        return ShowResult(
+            instance,
+            name,
+            path,
+            digest,
+            "table",
+            {c: str(t) for c, t in frame.schema.items()},
+            frame.height,
+            str(frame.head(n)),
+        )
+    head = data[:400].decode("utf-8", errors="replace")
+    return ShowResult(instance, name, path, digest, "blob", {}, None, head)
+
+
+@dataclass(frozen=True)
+class GcReport:
+    """Objects removed (or that would be) and the bytes freed."""
+
+    removed: tuple[str, ...]
+    bytes_freed: int
+    kept: int
+    dry_run: bool
+
+
+def gc(
+    *, project: Pipeline | str | os.PathLike[str] | None = None, dry_run: bool = False
+) -> GcReport:
+    """Remove objects under stages/ referenced neither by pipeline.lock nor by any run record."""
+    from strapcal.pipeline.lockfile import project_lock
+
+    pipe = _as_pipeline(project)
+    root = pipe.root
+
+    def collect() -> GcReport:
+        keep: set[str] = set()
+        for entry in read_lock(root)["instances"].values():
+            keep.update(entry.get("outputs", {}).values())
+        runs = root / STATE_DIR / "runs"
+        if runs.is_dir():
+            for rec_path in runs.glob("*.json"):
+                try:
+                    rec = json.loads(rec_path.read_bytes())
+                    keep.update(o["hash"] for o in rec.get("outputs", {}).values())
+                except (ValueError, KeyError, AttributeError):
+                    continue
+        removed: list[str] = []
+        freed = 0
+        kept = 0
+        stages = root / "stages"
+        if stages.is_dir():
+            for dirpath, _dirs, files in os.walk(stages):
+                for fname in sorted(files):
+                    p = Path(dirpath) / fname
+                    rel = p.relative_to(root).as_posix()
+                    if p.parent == stages:
+                        continue  # stages/README.md and the like
+                    digest = fname.split(".", 1)[0]
+                    if not fname.startswith(TMP_PREFIX) and digest in keep:
+                        kept += 1
+                        continue
+                    freed += p.stat().st_size
+                    removed.append(rel)
+                    if not dry_run:
+                        p.unlink()
+        return GcReport(tuple(sorted(removed)), freed, kept, dry_run)
+
+    if dry_run:
+        return collect()
+    with project_lock(root):
+        return collect()
+
+
+@dataclass(frozen=True)
+class DiffRow:
+    """One changed value between two pipeline.lock versions."""
+
+    instance: str
+    name: str
+    old: Any
+    new: Any
+
+    def to_json(self) -> dict[str, Any]:
+        return {"instance": self.instance, "name": self.name, "old": self.old, "new": self.new}
+
+
+def _lock_at(root: Path, rev: str) -> dict[str, Any]:
+    try:
+        proc = subprocess.run(
+            ["git", "show", f"{rev}:./{LOCK_FILE}"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+    except FileNotFoundError:
+        raise StrapcalError(
+            "git is not installed: params/metrics diff read pipeline.lock from git"
+        ) from None
+    if proc.returncode != 0:
+        msg = " ".join(proc.stderr.split()) or "git show failed"
+        raise ConfigError(f"cannot read {LOCK_FILE} at revision {rev!r}: {msg}")
+    return read_lock_text(proc.stdout, source=f"{rev}:{LOCK_FILE}")
+
+
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: value}
+
+
+def _diff(root: Path, rev: str, field_name: str) -> list[DiffRow]:
+    old = _lock_at(root, rev)["instances"]
+    new = read_lock(root)["instances"]
+    rows = []
+    for inst in sorted(set(old) | set(new)):
+        a = _flat(old.get(inst, {}).get(field_name, {}))
+        b = _flat(new.get(inst, {}).get(field_name, {}))
+        for k in sorted(set(a) | set(b)):
+            if a.get(k) != b.get(k):
+                rows.append(DiffRow(inst, k, a.get(k), b.get(k)))
+    return rows
+
+
+def params_diff(
+    *, project: str | os.PathLike[str] | None = None, rev: str = "HEAD"
+) -> list[DiffRow]:
+    """Params that differ between ``git show REV:pipeline.lock`` and the working pipeline.lock."""
+    root = Path(project or Path.cwd()).resolve()
+    return _diff(root, rev, "params")
+
+
+def metrics_diff(
+    *, project: str | os.PathLike[str] | None = None, rev: str = "HEAD"
+) -> list[DiffRow]:
+    """Metrics that differ between ``git show REV:pipeline.lock`` and the working pipeline.lock."""
+    root = Path(project or Path.cwd()).resolve()
+    return _diff(root, rev, "metrics")

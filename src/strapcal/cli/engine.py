@@ -1,0 +1,233 @@
+"""Engine verbs: ``init``, ``run``, ``status``, ``dag``, ``show``, ``gc``, ``params diff``,
+``metrics diff``. Thin wrappers over :mod:`strapcal.api`; progress on stderr, ``--json`` on stdout."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from strapcal.cli._common import fail
+
+__all__ = ["register"]
+
+_PROJECT = typer.Option(
+    None, "--project", "-C", help="Project directory (default: current directory)."
+)
+
+
+def _api() -> Any:
+    import strapcal.api as api
+
+    return api
+
+
+def _errors() -> tuple[type[BaseException], ...]:
+    from strapcal.errors import StrapcalError
+
+    return (StrapcalError,)
+
+
+def _emit_json(data: Any) -> None:
+    sys.stdout.write(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def _table(headers: list[str], rows: list[list[str]]) -> None:
+    widths = [
+        max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headers)
+    ]
+    print("  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True)).rstrip())
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+
+
+def init_cmd(
+    directory: Path = typer.Argument(..., help="Directory to create the project in."),
+) -> None:
+    """Create a new project (pipeline.yaml, datasets/, stages/, reports/)."""
+    try:
+        dest = _api().init_project(path=directory)
+    except _errors() as exc:
+        fail(str(exc))
+    print(f"created project in {dest}", file=sys.stderr)
+
+
+def run_cmd(
+    targets: list[str] = typer.Argument(None, help="stage or stage@UNIT (default: everything)."),
+    jobs: int = typer.Option(None, "-j", "--jobs", help="Parallel workers (default: CPU count)."),
+    executor: str = typer.Option("processes", "--executor", help="inline | processes | dask"),
+    address: str = typer.Option(None, "--address", help="dask scheduler address."),
+    force: bool = typer.Option(False, "--force", help="Recompute the targets even if cached."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="List what would run and why."),
+    keep_going: bool = typer.Option(False, "--keep-going", "-k", help="Continue after failures."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    as_json: bool = typer.Option(False, "--json", help="Print the run report as JSON on stdout."),
+    project: Path = _PROJECT,
+) -> None:
+    """Run the pipeline (or TARGETS with their upstream), reusing cached results."""
+    try:
+        report = _api().run(
+            project=project,
+            targets=tuple(targets or ()),
+            jobs=jobs,
+            executor=executor,
+            address=address,
+            force=force,
+            dry_run=dry_run,
+            keep_going=keep_going,
+            quiet=quiet,
+        )
+    except _errors() as exc:
+        fail(str(exc))
+    if as_json:
+        _emit_json(report.to_json())
+    if dry_run:
+        if not as_json:
+            for iid, reason in sorted(report.would_run.items()):
+                print(f"would run {iid}: {reason}")
+            print(
+                f"{len(report.would_run)} to run, {len(report.cached)} up to date", file=sys.stderr
+            )
+        return
+    for iid, err in sorted(report.failed.items()):
+        print(f"failed {iid}: {err}", file=sys.stderr)
+    if not quiet:
+        print(
+            f"{len(report.executed)} ran, {len(report.cached)} cached, {len(report.failed)} failed, "
+            f"{len(report.skipped)} skipped ({report.wall_seconds:.2f} s)",
+            file=sys.stderr,
+        )
+    if report.failed:
+        raise typer.Exit(1)
+
+
+def status_cmd(
+    why: bool = typer.Option(False, "--why", help="Say what changed for stale instances."),
+    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    targets: list[str] = typer.Argument(None, help="stage or stage@UNIT (default: everything)."),
+    project: Path = _PROJECT,
+) -> None:
+    """Per instance: up to date or stale (with --why: which param, code, input or library changed)."""
+    try:
+        rows = _api().status(project=project, targets=tuple(targets or ()))
+    except _errors() as exc:
+        fail(str(exc))
+    if as_json:
+        _emit_json([r.to_json() for r in rows])
+        return
+    for r in rows:
+        line = f"{r.instance}: {r.state}"
+        if why and r.reasons:
+            line += " (" + "; ".join(r.reasons) + ")"
+        print(line)
+
+
+def dag_cmd(
+    mermaid: bool = typer.Option(False, "--mermaid", help="Mermaid flowchart."),
+    project: Path = _PROJECT,
+) -> None:
+    """Print the stage graph."""
+    try:
+        sys.stdout.write(_api().dag(project=project, mermaid=mermaid))
+    except _errors() as exc:
+        fail(str(exc))
+
+
+def show_cmd(
+    instance: str = typer.Argument(..., help="STAGE@UNIT (or STAGE for a collect stage)."),
+    output: str = typer.Argument(None, help="Output name (default: the first)."),
+    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    project: Path = _PROJECT,
+) -> None:
+    """Show an instance's cached output: schema, head, object path."""
+    try:
+        res = _api().show(project=project, instance=instance, output=output)
+    except _errors() as exc:
+        fail(str(exc))
+    if as_json:
+        _emit_json(res.to_json())
+        return
+    print(f"{res.instance} {res.output}: {res.kind}, {res.path}")
+    for col, dtype in res.schema.items():
+        print(f"  {col}: {dtype}")
+    print(res.head)
+
+
+def gc_cmd(
+    dry_run: bool = typer.Option(False, "--dry-run", help="Only list what would be removed."),
+    project: Path = _PROJECT,
+) -> None:
+    """Remove cached objects no lock entry or run record refers to."""
+    try:
+        res = _api().gc(project=project, dry_run=dry_run)
+    except _errors() as exc:
+        fail(str(exc))
+    verb = "would remove" if dry_run else "removed"
+    for rel in res.removed:
+        print(f"{verb} {rel}")
+    print(
+        f"{verb} {len(res.removed)} objects, {res.bytes_freed} bytes freed; kept {res.kept}",
+        file=sys.stderr,
+    )
+
+
+def _diff_cmd(kind: str, rev: str, as_json: bool, project: Path | None) -> None:
+    api = _api()
+    try:
+        fn = api.params_diff if kind == "params" else api.metrics_diff
+        rows = fn(project=project, rev=rev)
+    except _errors() as exc:
+        fail(str(exc))
+    if as_json:
+        _emit_json([r.to_json() for r in rows])
+        return
+    if not rows:
+        print(f"no {kind} changed since {rev}", file=sys.stderr)
+        return
+    _table(
+        ["instance", kind[:-1] if kind == "params" else "metric", rev, "workspace"],
+        [[r.instance, r.name, repr(r.old), repr(r.new)] for r in rows],
+    )
+
+
+params_app = typer.Typer(
+    help="Compare params across git revisions of pipeline.lock.", no_args_is_help=True
+)
+metrics_app = typer.Typer(
+    help="Compare metrics across git revisions of pipeline.lock.", no_args_is_help=True
+)
+
+
+@params_app.command("diff")
+def params_diff_cmd(
+    rev: str = typer.Argument("HEAD", help="git revision (default HEAD)."),
+    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    project: Path = _PROJECT,
+) -> None:
+    """Params changed between pipeline.lock at REV and the working copy."""
+    _diff_cmd("params", rev, as_json, project)
+
+
+@metrics_app.command("diff")
+def metrics_diff_cmd(
+    rev: str = typer.Argument("HEAD", help="git revision (default HEAD)."),
+    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    project: Path = _PROJECT,
+) -> None:
+    """Metrics changed between pipeline.lock at REV and the working copy."""
+    _diff_cmd("metrics", rev, as_json, project)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the engine commands to ``app``."""
+    app.command("init")(init_cmd)
+    app.command("run")(run_cmd)
+    app.command("status")(status_cmd)
+    app.command("dag")(dag_cmd)
+    app.command("show")(show_cmd)
+    app.command("gc")(gc_cmd)
+    app.add_typer(params_app, name="params")
+    app.add_typer(metrics_app, name="metrics")

@@ -1,0 +1,82 @@
+"""Executors behind one :class:`concurrent.futures.Executor` interface.
+
+- ``inline``: runs each task in the driver at submit time (debugging, pdb works).
+- ``processes`` (default): a :class:`~concurrent.futures.ProcessPoolExecutor` with ``-j`` workers.
+- ``dask``: ``distributed.Client(address).get_executor()``; without an address a local
+  ``LocalCluster`` with ``-j`` single-threaded worker processes is started. dask is imported only
+  here, lazily.
+
+The runner depends only on ``submit`` and futures, never on a backend.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+from collections.abc import Callable, Iterator
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from typing import Any, Literal
+
+__all__ = ["EXECUTORS", "ExecutorKind", "InlineExecutor", "open_executor"]
+
+ExecutorKind = Literal["inline", "processes", "dask"]
+EXECUTORS: tuple[str, ...] = ("inline", "processes", "dask")
+
+
+class InlineExecutor(Executor):
+    """Runs every submitted call immediately in the calling thread."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except BaseException as exc:
+            fut.set_exception(exc)
+        return fut
+
+
+@contextlib.contextmanager
+def open_executor(
+    kind: ExecutorKind = "processes", *, jobs: int = 1, address: str | None = None
+) -> Iterator[Executor]:
+    """Yield a started executor of ``kind`` and shut it down on exit."""
+    if kind == "inline":
+        yield InlineExecutor()
+        return
+    if kind == "processes":
+        # "forkserver", not "fork": the driver holds the project lock's file descriptor and may run
+        # threads (rich progress, polars' pool); forking a threaded process can deadlock and would
+        # hand the lock fd to workers, which outlive a killed driver. "forkserver" workers start
+        # from a clean single-threaded server (cheaper than "spawn", which re-imports everything
+        # per worker) and inherit nothing but what we pass.
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["polars", "strapcal.pipeline.worker"])
+        pool = ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx)
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        return
+    if kind == "dask":
+        from distributed import Client, LocalCluster
+
+        cluster = None
+        if address is None:
+            cluster = LocalCluster(
+                n_workers=max(1, jobs),
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=40,
+            )
+            client = Client(cluster)
+        else:
+            client = Client(address)
+        try:
+            yield client.get_executor(pure=False)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        return
+    raise ValueError(f"unknown executor {kind!r} (choose from {', '.join(EXECUTORS)})")

@@ -1,0 +1,771 @@
+"""The driver: pipeline -> instance DAG -> keys -> cache hits or executor tasks -> records, lock.
+
+Instances are resolved as their upstream completes: an instance's key needs its upstream output
+hashes, so a rerun upstream that yields identical bytes leaves the downstream key unchanged (early
+cutoff) and the downstream instance is a cache hit. Only the driver writes run records, the stat
+cache, published copies and pipeline.lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import difflib
+import os
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from strapcal import __version__
+from strapcal.errors import ConfigError
+from strapcal.pipeline.config import Pipeline, StageDecl
+from strapcal.pipeline.executors import ExecutorKind, open_executor
+from strapcal.pipeline.keys import (
+    KEY_SCHEME,
+    instance_key,
+    key_components,
+    library_versions,
+    params_json,
+    stage_code,
+)
+from strapcal.pipeline.lockfile import LOCK_FILE, LOCK_SCHEMA, dump_lock, project_lock, read_lock
+from strapcal.pipeline.lockfile import write_lock_text as _write_lock_text
+from strapcal.pipeline.store import (
+    ObjectRef,
+    StatCache,
+    atomic_write_bytes,
+    canonical_json,
+    read_record,
+    sha256_bytes,
+    write_record,
+)
+from strapcal.pipeline.worker import TaskResult, TaskSpec, execute_task
+from strapcal.schemas import CONTRACT_VERSION
+
+__all__ = [
+    "Instance",
+    "InstanceStatus",
+    "RunReport",
+    "build_instances",
+    "run_pipeline",
+    "select",
+    "status_pipeline",
+]
+
+
+@dataclass
+class Instance:
+    """One node of the instance DAG: ``stage@unit`` (foreach) or ``stage`` (collect)."""
+
+    id: str
+    decl: StageDecl
+    unit: str | None
+    #: role -> (stacked, [(upstream instance id, output name), ...])
+    inputs: dict[str, tuple[bool, list[tuple[str, str]]]]
+    upstream: tuple[str, ...]
+    downstream: list[str] = field(default_factory=list)
+
+
+def build_instances(pipe: Pipeline) -> dict[str, Instance]:
+    """All instances of the pipeline, in a topological order."""
+    out: dict[str, Instance] = {}
+
+    def ids_of(name: str, unit: str | None) -> tuple[bool, list[str]]:
+        up = pipe.stages[name]
+        if up.fanout == "collect":
+            return False, [name]
+        if unit is not None:
+            return False, [f"{name}@{unit}"]
+        return True, [f"{name}@{u}" for u in pipe.units]
+
+    for name in pipe.order:
+        decl = pipe.stages[name]
+        units: Iterable[str | None] = pipe.units if decl.fanout == "foreach" else [None]
+        for unit in units:
+            iid = f"{name}@{unit}" if unit is not None else name
+            inputs: dict[str, tuple[bool, list[tuple[str, str]]]] = {}
+            ups: set[str] = set()
+            for dep in decl.deps:
+                stacked, ids = ids_of(dep.stage, unit)
+                inputs[dep.role] = (stacked, [(i, dep.output) for i in ids])
+                ups.update(ids)
+            out[iid] = Instance(iid, decl, unit, inputs, tuple(sorted(ups)))
+    for inst in out.values():
+        for up in inst.upstream:
+            out[up].downstream.append(inst.id)
+    return out
+
+
+def select(
+    pipe: Pipeline, instances: Mapping[str, Instance], targets: Iterable[str]
+) -> tuple[list[str], set[str]]:
+    """(instances to consider in topological order, the target instances) for ``targets``."""
+    targets = list(targets)
+    if not targets:
+        ids = list(instances)
+        return ids, set(ids)
+    chosen: set[str] = set()
+    for target in targets:
+        name, _, unit = target.partition("@")
+        if name not in pipe.stages:
+            close = difflib.get_close_matches(name, list(pipe.stages), n=3)
+            hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+            raise ConfigError(f"target {target!r}: no stage {name!r} in pipeline.yaml{hint}")
+        decl = pipe.stages[name]
+        if unit:
+            if decl.fanout == "collect":
+                raise ConfigError(f"target {target!r}: {name!r} is a collect stage; use {name!r}")
+            if unit not in pipe.units:
+                close = difflib.get_close_matches(unit, list(pipe.units), n=3)
+                hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+                raise ConfigError(f"target {target!r}: unknown unit {unit!r}{hint}")
+            chosen.add(f"{name}@{unit}")
+        else:
+            chosen.update(i for i, inst in instances.items() if inst.decl.name == name)
+    closure: set[str] = set()
+    stack = list(chosen)
+    while stack:
+        iid = stack.pop()
+        if iid in closure:
+            continue
+        closure.add(iid)
+        stack.extend(instances[iid].upstream)
+    return [i for i in instances if i in closure], chosen
+
+
+# ------------------------------------------------------------------------------------ resolution
+@dataclass
+class _Resolved:
+    key: str
+    components: dict[str, Any]
+    sources: dict[str, tuple[str, str]]
+    inputs: dict[str, tuple[bool, list[tuple[str, str]]]]
+    record: dict[str, Any] | None
+
+
+class _Resolver:
+    """Computes keys and checks the cache, with per-stage caching of code and params."""
+
+    def __init__(self, pipe: Pipeline, instances: Mapping[str, Instance], stat: StatCache) -> None:
+        self.pipe = pipe
+        self.instances = instances
+        self.stat = stat
+        self._code: dict[str, dict[str, str]] = {}
+        self._params: dict[str, Any] = {}
+        self._protocols: dict[str, tuple[str, str]] | None = None
+        self.root_s = str(pipe.root)
+
+    def code(self, decl: StageDecl) -> dict[str, str]:
+        if decl.name not in self._code:
+            self._code[decl.name] = stage_code(decl.spec)
+        return self._code[decl.name]
+
+    def params(self, decl: StageDecl) -> Any:
+        if decl.name not in self._params:
+            self._params[decl.name] = params_json(decl.params)
+        return self._params[decl.name]
+
+    def _hash(self, rel: str, st: os.stat_result | None = None) -> str:
+        digest = self.stat.hash(rel, st=st)
+        if digest is None:
+            raise ConfigError(f"source file {rel} disappeared during the run")
+        return digest
+
+    def protocols(self) -> dict[str, tuple[str, str]]:
+        if self._protocols is None:
+            found: dict[str, tuple[str, str]] = {}
+            pdir = self.pipe.root / "protocols"
+            if pdir.is_dir():
+                for e in sorted(os.scandir(pdir), key=lambda e: e.name):
+                    if e.is_file() and e.name.endswith((".yaml", ".yml")):
+                        rel = f"protocols/{e.name}"
+                        found[rel] = (rel, self._hash(rel, e.stat()))
+            self._protocols = found
+        return self._protocols
+
+    def sources(self, unit: str) -> dict[str, tuple[str, str]]:
+        """Every (non-hidden) file under datasets/<unit>/ plus the project's protocols."""
+        found: dict[str, tuple[str, str]] = {}
+        prefix = f"datasets/{unit}/"
+        stack = [(os.path.join(self.root_s, "datasets", unit), "")]
+        while stack:
+            d, sub = stack.pop()
+            try:
+                entries = list(os.scandir(d))
+            except FileNotFoundError:
+                continue
+            for e in entries:
+                if e.name.startswith("."):
+                    continue
+                name = sub + e.name
+                if e.is_dir(follow_symlinks=False):
+                    stack.append((e.path, name + "/"))
+                elif e.is_file():
+                    rel = prefix + name
+                    found[name] = (rel, self._hash(rel, e.stat()))
+        found.update(self.protocols())
+        return dict(sorted(found.items()))
+
+    def resolve(self, iid: str, outputs: Mapping[str, Mapping[str, ObjectRef]]) -> _Resolved:
+        inst = self.instances[iid]
+        decl = inst.decl
+        in_hashes: dict[str, str | list[str]] = {}
+        task_inputs: dict[str, tuple[bool, list[tuple[str, str]]]] = {}
+        for role, (stacked, refs) in inst.inputs.items():
+            objs = [outputs[up][out] for up, out in refs]
+            task_inputs[role] = (stacked, [(o.path, o.hash) for o in objs])
+            in_hashes[role] = [o.hash for o in objs] if stacked else objs[0].hash
+        sources = self.sources(inst.unit) if decl.spec.sources and inst.unit is not None else {}
+        comps = key_components(
+            spec=decl.spec,
+            params=self.params(decl),
+            code=self.code(decl),
+            unit=inst.unit,
+            inputs=in_hashes,
+            sources={name: h for name, (_, h) in sources.items()},
+        )
+        key = instance_key(comps)
+        return _Resolved(key, comps, sources, task_inputs, read_record(self.pipe.root, key))
+
+    def valid_outputs(self, record: Mapping[str, Any]) -> dict[str, ObjectRef] | None:
+        """The record's outputs if every object is present and intact (corrupt ones are removed)."""
+        refs = {}
+        ok = True
+        for name, o in record["outputs"].items():
+            ref = ObjectRef(o["hash"], o["path"], int(o["size"]))
+            digest = self.stat.hash(ref.path)
+            if digest != ref.hash:
+                ok = False
+                if digest is not None:  # corrupted: never trusted, removed, recomputed
+                    with contextlib.suppress(FileNotFoundError):
+                        os.unlink(self.pipe.root / ref.path)
+                    self.stat.forget(ref.path)
+            refs[name] = ref
+        return refs if ok else None
+
+
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: value}
+
+
+def why_changed(
+    comps: Mapping[str, Any], entry: Mapping[str, Any] | None, lock: Mapping[str, Any]
+) -> list[str]:
+    """Human-readable differences between current key components and a lock entry."""
+    if entry is None:
+        return ["never run (not in pipeline.lock)"]
+    reasons: list[str] = []
+    old_p, new_p = _flat(entry.get("params", {})), _flat(comps["params"])
+    for k in sorted(set(old_p) | set(new_p)):
+        if old_p.get(k, "<unset>") != new_p.get(k, "<unset>"):
+            reasons.append(f"param {k}: {old_p.get(k, '<unset>')!r} -> {new_p.get(k, '<unset>')!r}")
+    old_c, new_c = entry.get("code", {}), comps["code"]
+    for k in sorted(set(old_c) | set(new_c)):
+        if old_c.get(k) != new_c.get(k):
+            reasons.append(f"code changed: module {k}")
+    old_i, new_i = entry.get("inputs", {}), comps["inputs"]
+    for k in sorted(set(old_i) | set(new_i)):
+        if old_i.get(k) != new_i.get(k):
+            reasons.append(f"input {k!r} changed")
+    old_s, new_s = entry.get("sources", {}), comps["sources"]
+    for k in sorted(set(old_s) | set(new_s)):
+        if k not in old_s:
+            reasons.append(f"source file added: {k}")
+        elif k not in new_s:
+            reasons.append(f"source file removed: {k}")
+        elif old_s[k] != new_s[k]:
+            reasons.append(f"source file changed: {k}")
+    old_l = lock.get("libraries", {})
+    for k, v in comps["libraries"].items():
+        if k in old_l and old_l[k] != v:
+            reasons.append(f"library {k}: {old_l[k]} -> {v}")
+    if lock.get("strapcal") not in (None, comps["strapcal"]):
+        reasons.append(f"strapcal: {lock.get('strapcal')} -> {comps['strapcal']}")
+    if lock.get("key_scheme") not in (None, comps["key_scheme"]):
+        reasons.append(f"key scheme: {lock.get('key_scheme')} -> {comps['key_scheme']}")
+    if lock.get("contract") not in (None, comps["contract"]):
+        reasons.append(f"contract version: {lock.get('contract')} -> {comps['contract']}")
+    if entry.get("stage") not in (None, comps["stage"]):
+        reasons.append(f"stage: {entry.get('stage')} -> {comps['stage']}")
+    return reasons
+
+
+def _lock_entry(
+    comps: Mapping[str, Any], key: str, outs: Mapping[str, ObjectRef], metrics: Mapping[str, float]
+) -> dict[str, Any]:
+    entry: dict[str, Any] = {
+        "key": key,
+        "stage": comps["stage"],
+        "params": comps["params"],
+        "code": comps["code"],
+        "inputs": comps["inputs"],
+        "sources": comps["sources"],
+        "outputs": {n: r.hash for n, r in outs.items()},
+    }
+    if metrics:
+        entry["metrics"] = dict(metrics)
+    return entry
+
+
+# ------------------------------------------------------------------------------------------- run
+@dataclass
+class RunReport:
+    """What a run did (also the engine's own record of which stage functions executed)."""
+
+    executed: list[str] = field(default_factory=list)
+    cached: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)
+    would_run: dict[str, str] = field(default_factory=dict)
+    published: list[str] = field(default_factory=list)
+    lock_written: bool = False
+    dry_run: bool = False
+    wall_seconds: float = 0.0
+    #: per executed instance: engine time outside the stage function (driver + worker side)
+    overhead_seconds: dict[str, float] = field(default_factory=dict)
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    #: per executed instance: store I/O (read+parse inputs, encode+hash+fsync'd write of outputs)
+    io_seconds: dict[str, float] = field(default_factory=dict)
+    worker_peak_rss_kb: int = 0
+
+    @property
+    def ok(self) -> bool:
+        """True when nothing failed."""
+        return not self.failed
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-data form (``--json``)."""
+        return {
+            "ok": self.ok,
+            "dry_run": self.dry_run,
+            "executed": sorted(self.executed),
+            "cached": sorted(self.cached),
+            "failed": dict(sorted(self.failed.items())),
+            "skipped": sorted(self.skipped),
+            "would_run": dict(sorted(self.would_run.items())),
+            "published": sorted(self.published),
+            "lock_written": self.lock_written,
+            "wall_seconds": self.wall_seconds,
+        }
+
+
+class _Progress:
+    def __init__(self, enabled: bool, counts: Mapping[str, int]) -> None:
+        self.bar: Any = None
+        self.tasks: dict[str, Any] = {}
+        if not enabled:
+            return
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+        )
+
+        self.bar = Progress(
+            TextColumn("{task.description:<24}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        for stage_name, n in counts.items():
+            self.tasks[stage_name] = self.bar.add_task(stage_name, total=n)
+        self.bar.start()
+
+    def advance(self, stage_name: str) -> None:
+        if self.bar is not None:
+            self.bar.advance(self.tasks[stage_name])
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def _publish(
+    root: Path, stat: StatCache, inst: Instance, outs: Mapping[str, ObjectRef]
+) -> list[str]:
+    done = []
+    for out_name, template in inst.decl.publish.items():
+        rel = template.format(unit=inst.unit) if inst.unit is not None else template
+        ref = outs[out_name]
+        if stat.hash(rel) == ref.hash:
+            continue
+        data = (root / ref.path).read_bytes()
+        if sha256_bytes(data) != ref.hash:
+            raise ConfigError(f"cannot publish {rel}: object {ref.path} is corrupted; run again")
+        atomic_write_bytes(root / rel, data)
+        stat.remember(rel, ref.hash)
+        done.append(rel)
+    return done
+
+
+def _write_lock(root: Path, stat: StatCache, doc: dict[str, Any]) -> bool:
+    digest = sha256_bytes(canonical_json(doc).encode())
+    try:
+        st = os.stat(root / LOCK_FILE)
+        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+    except FileNotFoundError:
+        sig = None
+    if (
+        stat.extra.get("lock_digest") == digest
+        and sig is not None
+        and stat.extra.get("lock_stat") == sig
+    ):
+        return False
+    text = dump_lock(doc)
+    _write_lock_text(root, text, doc=doc)
+    st = os.stat(root / LOCK_FILE)
+    stat.extra["lock_digest"] = digest
+    stat.extra["lock_stat"] = [st.st_size, st.st_mtime_ns, st.st_ino]
+    stat.dirty = True
+    return True
+
+
+def _lock_doc(
+    lock_old: Callable[[], Mapping[str, Any]],
+    instances: Mapping[str, Instance],
+    new_entries: Mapping[str, Any],
+    dropped: set[str],
+) -> dict[str, Any]:
+    missing = any(iid not in new_entries for iid in instances)
+    old = (lock_old().get("instances", {}) or {}) if missing else {}
+    entries = {}
+    for iid in instances:
+        if iid in new_entries:
+            entries[iid] = new_entries[iid]
+        elif iid in old and iid not in dropped:
+            entries[iid] = old[iid]
+    return {
+        "schema": LOCK_SCHEMA,
+        "key_scheme": KEY_SCHEME,
+        "contract": CONTRACT_VERSION,
+        "strapcal": __version__,
+        "libraries": library_versions(),
+        "instances": entries,
+    }
+
+
+def run_pipeline(
+    pipe: Pipeline,
+    *,
+    targets: Iterable[str] = (),
+    executor: ExecutorKind = "processes",
+    jobs: int | None = None,
+    address: str | None = None,
+    force: bool = False,
+    dry_run: bool = False,
+    keep_going: bool = False,
+    quiet: bool = False,
+) -> RunReport:
+    """Bring the selected instances up to date; see :func:`strapcal.api.run`."""
+    t_start = time.perf_counter()
+    instances = build_instances(pipe)
+    order, chosen = select(pipe, instances, targets)
+    forced = chosen if force else set()
+    report = RunReport(dry_run=dry_run)
+    root = pipe.root
+    if dry_run:
+        stat = StatCache(root)
+        lock = read_lock(root)
+        resolver = _Resolver(pipe, instances, stat)
+        outputs: dict[str, dict[str, ObjectRef]] = {}
+        will_run: set[str] = set()
+        for iid in order:
+            inst = instances[iid]
+            ups = [u for u in inst.upstream if u in will_run]
+            if ups:
+                will_run.add(iid)
+                report.would_run[iid] = f"upstream {ups[0]} will run"
+                continue
+            res = resolver.resolve(iid, outputs)
+            # read-only check: a dry run never removes a corrupted object
+            refs = (
+                _readonly_valid(resolver, res.record) if res.record and iid not in forced else None
+            )
+            if refs is not None:
+                outputs[iid] = refs
+                report.cached.append(iid)
+                continue
+            will_run.add(iid)
+            if iid in forced:
+                reason = "forced"
+            else:
+                reasons = why_changed(res.components, lock["instances"].get(iid), lock)
+                reason = "; ".join(reasons) if reasons else "outputs missing from the cache"
+            report.would_run[iid] = reason
+        report.wall_seconds = time.perf_counter() - t_start
+        return report
+
+    with project_lock(root):
+        stat = StatCache(root)
+        resolver = _Resolver(pipe, instances, stat)
+        outputs = {}
+        metrics_of: dict[str, dict[str, float]] = {}
+        new_entries: dict[str, Any] = {}
+        dropped: set[str] = set()
+        considered = set(order)
+        waiting = {iid: {u for u in instances[iid].upstream if u in considered} for iid in order}
+        ready = deque(iid for iid in order if not waiting[iid])
+        running: dict[Future[TaskResult], tuple[str, _Resolved, float]] = {}
+        stop = False
+        retried: set[str] = set()
+        counts: dict[str, int] = {}
+        for iid in order:
+            counts[instances[iid].decl.name] = counts.get(instances[iid].decl.name, 0) + 1
+        progress = _Progress(sys.stderr.isatty() and not quiet, counts)
+        jobs_n = max(1, jobs or os.cpu_count() or 1)
+        capacity = 2 * jobs_n
+
+        def finish(iid: str) -> None:
+            progress.advance(instances[iid].decl.name)
+            for down in instances[iid].downstream:
+                if down in waiting and iid in waiting[down]:
+                    waiting[down].discard(iid)
+                    if not waiting[down]:
+                        ready.append(down)
+
+        def skip_downstream(iid: str) -> None:
+            stack = list(instances[iid].downstream)
+            while stack:
+                d = stack.pop()
+                if d in waiting and d not in report.skipped:
+                    report.skipped.append(d)
+                    dropped.add(d)
+                    waiting.pop(d)
+                    progress.advance(instances[d].decl.name)
+                    stack.extend(instances[d].downstream)
+
+        try:
+            with contextlib.ExitStack() as stack:
+                pool: Any = None
+                while ready or running:
+                    while ready and not stop and len(running) < capacity:
+                        iid = ready.popleft()
+                        if iid not in waiting:
+                            continue
+                        t0 = time.perf_counter()
+                        inst = instances[iid]
+                        res = resolver.resolve(iid, outputs)
+                        refs = None
+                        if res.record is not None and iid not in forced:
+                            refs = resolver.valid_outputs(res.record)
+                        if refs is not None and res.record is not None:
+                            outputs[iid] = refs
+                            metrics_of[iid] = dict(res.record.get("metrics", {}))
+                            new_entries[iid] = _lock_entry(
+                                res.components, res.key, refs, metrics_of[iid]
+                            )
+                            report.cached.append(iid)
+                            waiting.pop(iid)
+                            finish(iid)
+                            continue
+                        task = TaskSpec(
+                            instance=iid,
+                            stage=inst.decl.name,
+                            uses=inst.decl.uses,
+                            unit=inst.unit,
+                            units=pipe.units,
+                            project=pipe.project,
+                            root=str(root),
+                            plugins=tuple(str(p) for p in pipe.plugins),
+                            params=inst.decl.params_raw,
+                            inputs=res.inputs,
+                            sources=res.sources,
+                        )
+                        if pool is None:  # started only when something has to run
+                            pool = stack.enter_context(
+                                open_executor(executor, jobs=jobs_n, address=address)
+                            )
+                        fut = pool.submit(execute_task, task)
+                        running[fut] = (iid, res, time.perf_counter() - t0)
+                    if not running:
+                        break
+                    done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        iid, res, driver_s = running.pop(fut)
+                        t1 = time.perf_counter()
+                        try:
+                            result = fut.result()
+                        except BaseException as exc:  # worker died, cancelled, ...
+                            result = TaskResult(
+                                iid,
+                                ok=False,
+                                error=" ".join(f"{type(exc).__name__}: {exc}".split()),
+                            )
+                        if result.ok:
+                            refs = {
+                                n: ObjectRef(h, p, s) for n, (h, p, s) in result.outputs.items()
+                            }
+                            for ref in refs.values():
+                                resolver.stat.remember(ref.path, ref.hash)
+                            write_record(
+                                root, res.key, instance=iid, outputs=refs, metrics=result.metrics
+                            )
+                            outputs[iid] = refs
+                            metrics_of[iid] = result.metrics
+                            new_entries[iid] = _lock_entry(
+                                res.components, res.key, refs, result.metrics
+                            )
+                            report.executed.append(iid)
+                            report.stage_seconds[iid] = result.stage_seconds
+                            report.io_seconds[iid] = result.io_seconds
+                            report.worker_peak_rss_kb = max(
+                                report.worker_peak_rss_kb, result.peak_rss_kb
+                            )
+                            report.overhead_seconds[iid] = (
+                                driver_s
+                                + (time.perf_counter() - t1)
+                                + result.total_seconds
+                                - result.stage_seconds
+                            )
+                            waiting.pop(iid)
+                            finish(iid)
+                        elif result.corrupt and iid not in retried:
+                            # An input object was corrupted after the driver checked it: drop it
+                            # and recompute its producer, then this instance.
+                            retried.add(iid)
+                            for rel in result.corrupt:
+                                with contextlib.suppress(FileNotFoundError):
+                                    os.unlink(root / rel)
+                                resolver.stat.forget(rel)
+                                for up in instances[iid].upstream:
+                                    if any(r.path == rel for r in outputs.get(up, {}).values()):
+                                        outputs.pop(up, None)
+                                        report.cached = [c for c in report.cached if c != up]
+                                        waiting[up] = set()
+                                        waiting[iid].add(up)
+                                        ready.append(up)
+                        else:
+                            report.failed[iid] = result.error
+                            dropped.add(iid)
+                            waiting.pop(iid, None)
+                            progress.advance(instances[iid].decl.name)
+                            skip_downstream(iid)
+                            if not keep_going:
+                                stop = True
+                                for f in list(running):
+                                    if f.cancel():
+                                        cid = running.pop(f)[0]
+                                        waiting.pop(cid, None)
+                    if stop and not running:
+                        break
+        finally:
+            progress.stop()
+            # never started because a failure stopped the run
+            report.skipped.extend(i for i in order if i in waiting and i not in report.skipped)
+            for iid in order:
+                if iid in outputs and iid in new_entries:
+                    try:
+                        report.published.extend(
+                            _publish(root, resolver.stat, instances[iid], outputs[iid])
+                        )
+                    except (OSError, ConfigError) as exc:
+                        report.failed.setdefault(iid, f"publish failed: {exc}")
+            report.lock_written = _write_lock(
+                root,
+                resolver.stat,
+                _lock_doc(lambda: read_lock(root), instances, new_entries, dropped),
+            )
+            resolver.stat.save()
+    report.wall_seconds = time.perf_counter() - t_start
+    return report
+
+
+# ---------------------------------------------------------------------------------------- status
+@dataclass(frozen=True)
+class InstanceStatus:
+    """Status of one instance against the cache and pipeline.lock."""
+
+    instance: str
+    state: str  # "up to date" | "stale"
+    reasons: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        return {"instance": self.instance, "state": self.state, "reasons": list(self.reasons)}
+
+
+def status_pipeline(pipe: Pipeline, *, targets: Iterable[str] = ()) -> list[InstanceStatus]:
+    """Per instance: up to date (cached outputs for the current key) or stale, and why."""
+    instances = build_instances(pipe)
+    order, _ = select(pipe, instances, targets)
+    stat = StatCache(pipe.root)
+    lock = read_lock(pipe.root)
+    resolver = _Resolver(pipe, instances, stat)
+    outputs: dict[str, dict[str, ObjectRef]] = {}
+    out: list[InstanceStatus] = []
+    stale: set[str] = set()
+    for iid in order:
+        inst = instances[iid]
+        entry = lock["instances"].get(iid)
+        ups = [u for u in inst.upstream if u in stale]
+        if ups:
+            stale.add(iid)
+            reasons = [f"upstream {u} is stale" for u in ups[:3]] + (
+                [f"... and {len(ups) - 3} more"] if len(ups) > 3 else []
+            )
+            if entry is not None:
+                own = {
+                    "params": params_json(inst.decl.params),
+                    "code": stage_code(inst.decl.spec),
+                }
+                fake = {
+                    **entry,
+                    **{"inputs": entry.get("inputs", {}), "sources": entry.get("sources", {})},
+                }
+                comps = {
+                    **own,
+                    "inputs": fake["inputs"],
+                    "sources": fake["sources"],
+                    "libraries": library_versions(),
+                    "strapcal": __version__,
+                    "key_scheme": KEY_SCHEME,
+                    "contract": CONTRACT_VERSION,
+                    "stage": inst.decl.uses,
+                }
+                reasons = why_changed(comps, entry, lock) + reasons
+            out.append(InstanceStatus(iid, "stale", tuple(reasons)))
+            continue
+        res = resolver.resolve(iid, outputs)
+        refs = None
+        if res.record is not None:
+            refs = _readonly_valid(resolver, res.record)
+        if refs is not None:
+            outputs[iid] = refs
+            if entry is not None and entry.get("key") != res.key:
+                out.append(
+                    InstanceStatus(
+                        iid, "up to date", ("cached, but pipeline.lock records another key",)
+                    )
+                )
+            else:
+                out.append(InstanceStatus(iid, "up to date"))
+            continue
+        stale.add(iid)
+        reasons = why_changed(res.components, entry, lock)
+        if not reasons:
+            reasons = ["outputs missing from the cache (or corrupted)"]
+        out.append(InstanceStatus(iid, "stale", tuple(reasons)))
+    return out
+
+
+def _readonly_valid(resolver: _Resolver, record: Mapping[str, Any]) -> dict[str, ObjectRef] | None:
+    refs = {}
+    for name, o in record["outputs"].items():
+        ref = ObjectRef(o["hash"], o["path"], int(o["size"]))
+        if resolver.stat.hash(ref.path) != ref.hash:
+            return None
+        refs[name] = ref
+    return refs

@@ -1,0 +1,272 @@
+"""The content-addressed object store, run records and the stat cache.
+
+Layout (relative to the project root)::
+
+    stages/<stage>/<hash[:2]>/<hash>.parquet     table outputs (hash = sha256 of the bytes)
+    stages/<stage>/<hash[:2]>/<hash><suffix>     blob outputs
+    .strapcal/runs/<key>.json                    run record: instance key -> output hashes, sizes
+    .strapcal/statcache.json                     (size, mtime_ns, inode) -> sha256, per file
+
+Every write is atomic (temp file in the same directory, fsync, ``os.replace``, fsync of the
+directory), so a killed run leaves either the old file, the new file, or an ignored ``.tmp-*``.
+Parquet is written with fixed options and no varying metadata, so the same frame gives the same
+bytes. Only the driver writes run records and the stat cache; workers write objects only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+__all__ = [
+    "PARQUET_OPTIONS",
+    "RECORD_SCHEMA",
+    "ObjectRef",
+    "StatCache",
+    "atomic_write_bytes",
+    "canonical_json",
+    "check_schema",
+    "object_relpath",
+    "parquet_bytes",
+    "read_record",
+    "sha256_bytes",
+    "sha256_file",
+    "write_record",
+]
+
+RECORD_SCHEMA = 1
+STATE_DIR = ".strapcal"
+TMP_PREFIX = ".tmp-"
+
+
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+#: Fixed Parquet writer options (pyarrow): same frame -> same bytes.
+PARQUET_OPTIONS: dict[str, Any] = {
+    "compression": "zstd",
+    "compression_level": 3,
+    "use_dictionary": True,
+    "write_statistics": True,
+    "row_group_size": 131072,
+    "data_page_size": 1 << 20,
+    "version": "2.6",
+    "data_page_version": "1.0",
+    "store_schema": True,
+}
+
+
+def canonical_json(value: Any) -> str:
+    """Sorted keys, no whitespace, floats by ``repr`` (json's default); tuples as lists."""
+    return json.dumps(
+        value, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=True
+    )
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex sha256 of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of the file at ``path`` (streamed)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def parquet_bytes(frame: pl.DataFrame) -> bytes:
+    """Serialise ``frame`` to Parquet with :data:`PARQUET_OPTIONS` (deterministic bytes)."""
+    import pyarrow.parquet as pq
+
+    buf = io.BytesIO()
+    pq.write_table(frame.to_arrow(), buf, **PARQUET_OPTIONS)
+    return buf.getvalue()
+
+
+def read_parquet_bytes(data: bytes) -> pl.DataFrame:
+    """Parse Parquet bytes written by :func:`parquet_bytes`."""
+    return pl.read_parquet(io.BytesIO(data))
+
+
+def check_schema(
+    frame: pl.DataFrame, schema: Mapping[str, pl.DataType] | None, *, where: str
+) -> None:
+    """Raise ``ValueError`` naming ``where`` and the column when ``frame`` misses the schema."""
+    if not schema:
+        return
+    for col, dtype in schema.items():
+        if col not in frame.columns:
+            raise ValueError(f"{where}: output is missing required column {col!r} ({dtype})")
+        if frame.schema[col] != dtype:
+            raise ValueError(
+                f"{where}: column {col!r} has dtype {frame.schema[col]}, the schema requires {dtype}"
+            )
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: Path, data: bytes, *, sync: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the same dir, fsync, rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX + path.name + ".", dir=path.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the usual permissions
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            if sync:
+                fh.flush()
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    if sync:
+        _fsync_dir(path.parent)
+
+
+def object_relpath(stage: str, digest: str, suffix: str) -> str:
+    """``stages/<stage>/<hash[:2]>/<hash><suffix>`` (posix, relative to the project)."""
+    return f"stages/{stage}/{digest[:2]}/{digest}{suffix}"
+
+
+@dataclass(frozen=True)
+class ObjectRef:
+    """One stored output: content hash, project-relative path and size in bytes."""
+
+    hash: str
+    path: str
+    size: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {"hash": self.hash, "path": self.path, "size": self.size}
+
+
+def record_path(root: Path, key: str) -> Path:
+    """Where the run record of instance ``key`` lives."""
+    return root / STATE_DIR / "runs" / f"{key}.json"
+
+
+def read_record(root: Path, key: str) -> dict[str, Any] | None:
+    """The run record of ``key`` or ``None`` (a malformed record counts as absent)."""
+    try:
+        with open(record_path(root, key), "rb") as fh:
+            rec = json.loads(fh.read())
+    except (FileNotFoundError, ValueError):
+        return None
+    if not isinstance(rec, dict) or rec.get("schema") != RECORD_SCHEMA or rec.get("key") != key:
+        return None
+    return rec
+
+
+def write_record(
+    root: Path,
+    key: str,
+    *,
+    instance: str,
+    outputs: Mapping[str, ObjectRef],
+    metrics: Mapping[str, float],
+) -> None:
+    """Write the run record of ``key`` (driver only)."""
+    rec = {
+        "schema": RECORD_SCHEMA,
+        "key": key,
+        "instance": instance,
+        "outputs": {name: ref.to_json() for name, ref in sorted(outputs.items())},
+        "metrics": dict(sorted(metrics.items())),
+    }
+    # Not fsync'd: a record lost or torn by a power cut reads as absent (a recompute), and the
+    # objects it names are verified by hash before they are trusted.
+    atomic_write_bytes(record_path(root, key), canonical_json(rec).encode(), sync=False)
+
+
+class StatCache:
+    """``(size, mtime_ns, inode) -> sha256`` for project files, so no-op runs skip hashing.
+
+    A file whose stat matches its entry is trusted to still hold the recorded bytes; anything
+    else is re-hashed. Worker-side reads of inputs always verify the full hash.
+    """
+
+    FILE = "statcache.json"
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.entries: dict[str, list[Any]] = {}
+        self.dirty = False
+        try:
+            data = json.loads((root / STATE_DIR / self.FILE).read_bytes())
+            if isinstance(data, dict) and data.get("schema") == 1:
+                self.entries = data.get("files", {})
+                self.extra: dict[str, Any] = data.get("extra", {})
+            else:
+                self.extra = {}
+        except (FileNotFoundError, ValueError):
+            self.extra = {}
+
+    def hash(self, relpath: str, *, st: os.stat_result | None = None) -> str | None:
+        """Hash of the file ``relpath`` (cached by stat), or ``None`` when it does not exist."""
+        try:
+            st = st or os.stat(self.root / relpath)
+        except FileNotFoundError:
+            return None
+        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        entry = self.entries.get(relpath)
+        if entry is not None and entry[:3] == sig:
+            return str(entry[3])
+        digest = sha256_file(self.root / relpath)
+        self.entries[relpath] = [*sig, digest]
+        self.dirty = True
+        return digest
+
+    def remember(self, relpath: str, digest: str) -> None:
+        """Record that ``relpath`` (just written) holds ``digest``."""
+        try:
+            st = os.stat(self.root / relpath)
+        except FileNotFoundError:
+            return
+        self.entries[relpath] = [st.st_size, st.st_mtime_ns, st.st_ino, digest]
+        self.dirty = True
+
+    def forget(self, relpath: str) -> None:
+        """Drop the entry of ``relpath``."""
+        if self.entries.pop(relpath, None) is not None:
+            self.dirty = True
+
+    def save(self) -> None:
+        """Write the cache if it changed (atomic, no fsync: it is only an accelerator)."""
+        if not self.dirty:
+            return
+        data = {"schema": 1, "files": self.entries, "extra": self.extra}
+        atomic_write_bytes(
+            self.root / STATE_DIR / self.FILE,
+            json.dumps(data, separators=(",", ":")).encode(),
+            sync=False,
+        )
+        self.dirty = False

@@ -1,0 +1,348 @@
+"""Engine behaviour on toy projects: determinism, invalidation, early cutoff, failures, verbs."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import polars as pl
+import pytest
+import yaml
+
+import strapcal.api as api
+from engine_plugins.projects import cli, make_project, run_json, snapshot, write_pipeline
+from strapcal.errors import ConfigError
+
+ALL = {f"{s}@{u}" for s in ("src", "scaled", "report") for u in ("u1", "u2", "u3")} | {"summary"}
+
+
+def _objects(root: Path) -> dict[str, bytes]:
+    return {
+        k: v for k, v in snapshot(root).items() if k.startswith("stages/") or k == "pipeline.lock"
+    }
+
+
+def test_two_fresh_processes_give_identical_bytes(tmp_path: Path) -> None:
+    a = make_project(tmp_path, name="a")
+    b = make_project(tmp_path, name="b")
+    ra = run_json(a, "-j", "2")
+    rb = run_json(b, "--executor", "inline")
+    assert set(ra["executed"]) == ALL == set(rb["executed"])
+    oa, ob = _objects(a), _objects(b)
+    assert len(oa) == 3 * 3 + 1 + 1 + 1  # 9 per-unit objects, summary+metrics, the lock
+    assert oa == ob
+    # content addressing: every object's name is the sha256 of its bytes
+    for rel, data in oa.items():
+        if rel.startswith("stages/"):
+            assert Path(rel).name.split(".")[0] == hashlib.sha256(data).hexdigest()
+
+
+def test_lock_records_instances_and_metrics(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    run_json(root, "--executor", "inline")
+    lock = yaml.safe_load((root / "pipeline.lock").read_text())
+    assert set(lock["instances"]) == ALL
+    summary = lock["instances"]["summary"]
+    assert summary["metrics"]["n_units"] == 3.0
+    scaled = lock["instances"]["scaled@u1"]
+    assert scaled["params"]["factor"] == 3.0 and scaled["params"]["tags"] == ["a", "b"]
+    assert scaled["inputs"]["readings"] == lock["instances"]["src@u1"]["outputs"]["readings"]
+    assert set(lock["instances"]["src@u2"]["sources"]) == {"s1/a.bin", "s1/b.bin"}
+    # metrics agree with the summary table actually stored
+    table = pl.read_parquet(
+        next((root / "stages" / "summary").rglob(summary["outputs"]["summary"] + "*"))
+    )
+    assert summary["metrics"]["grand_total"] == pytest.approx(table["total"].sum())
+    # the published report is a copy of the stored object
+    html = (root / "reports" / "u2.html").read_bytes()
+    assert hashlib.sha256(html).hexdigest() == lock["instances"]["report@u2"]["outputs"]["html"]
+    assert b"Unit 3 u2" in html
+
+
+def test_param_change_reruns_exactly_downstream_and_switch_back_is_a_hit(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    first = api.run(project=root, executor="inline", quiet=True)
+    assert set(first.executed) == ALL
+    lock1 = (root / "pipeline.lock").read_bytes()
+    write_pipeline(root, factor=5)
+    second = api.run(project=root, executor="inline", quiet=True)
+    # src does not read the param; scaled, report (title uses it) and summary do
+    assert set(second.executed) == ALL - {"src@u1", "src@u2", "src@u3"}
+    assert set(second.cached) == {"src@u1", "src@u2", "src@u3"}
+    write_pipeline(root, factor=3)
+    third = api.run(project=root, executor="inline", quiet=True)
+    assert third.executed == [] and set(third.cached) == ALL
+    assert (root / "pipeline.lock").read_bytes() == lock1
+
+
+def test_early_cutoff_identical_upstream_bytes(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    api.run(project=root, executor="inline", quiet=True)
+    write_pipeline(root, note="changed note")  # key of scaled changes, its bytes do not
+    rep = api.run(project=root, executor="inline", quiet=True)
+    assert set(rep.executed) == {"scaled@u1", "scaled@u2", "scaled@u3"}
+    assert {"summary", "report@u1", "report@u2", "report@u3"} <= set(rep.cached)
+
+
+def test_code_edit_reruns_stage_and_dependents_comment_edit_nothing(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    run_json(root, "-j", "2")
+    toy = root / "toy.py"
+    src = toy.read_text()
+    # comments and docstrings do not count
+    toy.write_text(
+        src.replace('"""Scale (or shift) the values."""', '"""Scale the values (reworded)."""')
+        + "\n# a trailing comment\n"
+    )
+    assert run_json(root, "-j", "2")["executed"] == []
+    # a real code change to toy.scale reruns everything defined in toy.py and reading from it
+    toy.write_text(src.replace('.alias("value")', '.alias("value") + 0.5'))
+    rep = run_json(root, "-j", "2")
+    assert set(rep["executed"]) == ALL - {"src@u1", "src@u2", "src@u3"}
+    status = json.loads(cli(root, "status", "--json").stdout)
+    assert all(s["state"] == "up to date" for s in status)
+
+
+def test_status_why_names_param_code_and_source(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    api.run(project=root, executor="inline", quiet=True)
+    write_pipeline(root, factor=7)
+    (root / "datasets" / "u2" / "s1" / "a.bin").write_bytes(b"new bytes")
+    rows = {r.instance: r for r in api.status(project=root)}
+    assert rows["src@u1"].state == "up to date"
+    assert rows["src@u2"].state == "stale"
+    assert "source file changed: s1/a.bin" in rows["src@u2"].reasons
+    assert "param factor: 3.0 -> 7.0" in rows["scaled@u1"].reasons
+    assert any("upstream src@u2 is stale" in r for r in rows["scaled@u2"].reasons)
+    out = cli(root, "status", "--why")
+    assert out.returncode == 0 and "scaled@u3: stale (param factor: 3.0 -> 7.0)" in out.stdout
+
+
+def test_dry_run_changes_nothing_and_explains(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    api.run(project=root, executor="inline", quiet=True)
+    write_pipeline(root, factor=4)
+    before = snapshot(root)
+    rep = api.run(project=root, dry_run=True)
+    assert snapshot(root) == before
+    assert rep.would_run["scaled@u1"] == "param factor: 3.0 -> 4.0"
+    assert rep.would_run["summary"].startswith("upstream scaled@")
+    assert set(rep.cached) == {"src@u1", "src@u2", "src@u3"}
+
+
+def test_targets_force_and_unknown_target(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    rep = api.run(project=root, targets=["scaled@u2"], executor="inline", quiet=True)
+    assert set(rep.executed) == {"src@u2", "scaled@u2"}
+    rep = api.run(project=root, targets=["scaled@u2"], executor="inline", quiet=True, force=True)
+    assert rep.executed == ["scaled@u2"] and rep.cached == ["src@u2"]
+    lock = yaml.safe_load((root / "pipeline.lock").read_text())
+    assert set(lock["instances"]) == {"src@u2", "scaled@u2"}
+    with pytest.raises(ConfigError, match="did you mean 'scaled'"):
+        api.run(project=root, targets=["scaledd"], executor="inline")
+    with pytest.raises(ConfigError, match="unknown unit 'u9'"):
+        api.run(project=root, targets=["scaled@u9"], executor="inline")
+
+
+def test_keep_going_caches_other_units_and_reports_failure(tmp_path: Path) -> None:
+    extra = (
+        "  slow:\n    uses: toy.sleep\n    deps: {readings: scaled.readings}\n"
+        "    params: {fail_units: [u2]}\n"
+    )
+    root = make_project(tmp_path, extra_stages=extra)
+    rep = run_json(root, "--keep-going", "-j", "2", ok=False)
+    assert rep["_returncode"] == 1
+    assert list(rep["failed"]) == ["slow@u2"]
+    assert "failed slow@u2: unit u2: configured to fail" in rep["_stderr"]
+    assert {"slow@u1", "slow@u3"} <= set(rep["executed"])
+    lock = yaml.safe_load((root / "pipeline.lock").read_text())
+    assert "slow@u1" in lock["instances"] and "slow@u2" not in lock["instances"]
+    again = run_json(root, "--keep-going", ok=False)
+    assert again["executed"] == [] and list(again["failed"]) == ["slow@u2"]
+    assert "slow@u1" in again["cached"]
+    # without --keep-going: non-zero exit, the failure named
+    plain = cli(root, "run", "-q", "--executor", "inline")
+    assert plain.returncode != 0 and "slow@u2" in plain.stderr
+
+
+def test_schema_violation_names_stage_and_column(tmp_path: Path) -> None:
+    extra = "  broken:\n    uses: toy.badschema\n    deps: {readings: src.readings}\n"
+    root = make_project(tmp_path, extra_stages=extra, extra_plugins=", bad.py")
+    proc = cli(root, "run", "-q", "--executor", "inline", "broken@u1")
+    assert proc.returncode == 1
+    assert (
+        "broken@u1 (toy.badschema) output 'readings': output is missing required column 'value'"
+        in proc.stderr
+    )
+    assert not (root / "stages" / "broken").exists()
+
+
+def test_corrupted_object_is_detected_and_recomputed(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    api.run(project=root, executor="inline", quiet=True)
+    lock = yaml.safe_load((root / "pipeline.lock").read_text())
+    digest = lock["instances"]["scaled@u1"]["outputs"]["readings"]
+    obj = next((root / "stages" / "scaled").rglob(f"{digest}.parquet"))
+    good = obj.read_bytes()
+    obj.write_bytes(good[:-10] + b"0123456789")
+    rep = api.run(project=root, executor="inline", quiet=True)
+    assert rep.executed == ["scaled@u1"]
+    assert obj.read_bytes() == good
+
+
+def test_corruption_behind_an_unchanged_stat_is_caught_by_the_worker(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    api.run(project=root, executor="inline", quiet=True)
+    lock = yaml.safe_load((root / "pipeline.lock").read_text())
+    digest = lock["instances"]["src@u1"]["outputs"]["readings"]
+    obj = next((root / "stages" / "src").rglob(f"{digest}.parquet"))
+    good = obj.read_bytes()
+    st = obj.stat()
+    with open(obj, "r+b") as fh:  # same inode, same size, mtime restored: the stat cache is fooled
+        fh.seek(len(good) // 2)
+        fh.write(bytes(b ^ 0xFF for b in good[len(good) // 2 : len(good) // 2 + 8]))
+    os.utime(obj, ns=(st.st_atime_ns, st.st_mtime_ns))
+    rep = api.run(project=root, targets=["scaled@u1"], force=True, executor="inline", quiet=True)
+    assert rep.ok, rep.failed
+    assert set(rep.executed) == {"src@u1", "scaled@u1"}
+    assert obj.read_bytes() == good
+
+
+def test_show_dag_gc(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    api.run(project=root, executor="inline", quiet=True)
+    res = api.show(project=root, instance="scaled@u1")
+    assert res.kind == "table" and res.rows == 2 and res.schema["value"] == "Float64"
+    assert res.path.is_file() and res.path.is_relative_to(root / "stages" / "scaled")
+    shown = json.loads(cli(root, "show", "summary", "metrics", "--json").stdout)
+    assert shown["schema"] == {"metric": "String", "value": "Float64"}
+    with pytest.raises(ConfigError, match="did you mean"):
+        api.show(project=root, instance="scaled@u7")
+    text = api.dag(project=root)
+    assert "summary  [toy.summary, collect units]  <- readings=scaled.readings" in text
+    assert "scaled -->|readings| summary" in api.dag(project=root, mermaid=True)
+    orphan = root / "stages" / "scaled" / "ab" / ("ab" + "0" * 62 + ".parquet")
+    orphan.parent.mkdir(parents=True, exist_ok=True)
+    orphan.write_bytes(b"x" * 123)
+    tmp = root / "stages" / "scaled" / "ab" / ".tmp-left-over"
+    tmp.write_bytes(b"y" * 7)
+    before = {k for k in snapshot(root) if k.startswith("stages/")}
+    dry = api.gc(project=root, dry_run=True)
+    assert dry.bytes_freed == 130 and orphan.exists()
+    res_gc = api.gc(project=root)
+    assert set(res_gc.removed) == {
+        orphan.relative_to(root).as_posix(),
+        tmp.relative_to(root).as_posix(),
+    }
+    assert res_gc.bytes_freed == 130
+    after = {k for k in snapshot(root) if k.startswith("stages/")}
+    assert after == before - set(res_gc.removed)
+    assert api.run(project=root, executor="inline", quiet=True).executed == []
+
+
+def test_params_and_metrics_diff_against_git(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    api.run(project=root, executor="inline", quiet=True)
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@example.org"]
+    subprocess.run([*git, "init", "-q"], cwd=root, check=True)
+    subprocess.run([*git, "add", "pipeline.lock"], cwd=root, check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "lock"], cwd=root, check=True)
+    write_pipeline(root, factor=6)
+    api.run(project=root, executor="inline", quiet=True)
+    rows = api.params_diff(project=root)
+    assert ("scaled@u1", "factor", 3.0, 6.0) in [(r.instance, r.name, r.old, r.new) for r in rows]
+    mrows = api.metrics_diff(project=root)
+    gt = [r for r in mrows if r.name == "grand_total"]
+    assert len(gt) == 1 and gt[0].new == pytest.approx(2 * gt[0].old)
+    out = cli(root, "params", "diff", "--json")
+    assert out.returncode == 0 and {
+        "instance": "scaled@u2",
+        "name": "factor",
+        "old": 3.0,
+        "new": 6.0,
+    } in json.loads(out.stdout)
+    bad = cli(root, "metrics", "diff", "nosuchrev")
+    assert (
+        bad.returncode != 0
+        and "nosuchrev" in bad.stderr
+        and len(bad.stderr.strip().splitlines()) == 1
+    )
+
+
+def test_init_scaffold(tmp_path: Path) -> None:
+    dest = tmp_path / "new"
+    proc = cli(None, "init", str(dest))
+    assert proc.returncode == 0, proc.stderr
+    for rel in (
+        "pipeline.yaml",
+        ".gitignore",
+        "datasets/README.md",
+        "stages/README.md",
+        "reports/README.md",
+    ):
+        assert (dest / rel).is_file(), rel
+    doc = yaml.safe_load((dest / "pipeline.yaml").read_text())
+    assert doc["schema"] == 1
+    api.load_project(project=dest)  # the scaffold is a valid project as created
+    again = cli(None, "init", str(dest))
+    assert again.returncode != 0 and "already exists" in again.stderr
+
+
+def test_default_project_end_to_end(tmp_path: Path) -> None:
+    from strapcal.pipeline.registry import all_stages
+    from strapcal.pipeline.runner import build_instances
+
+    if "sim.simulate" not in all_stages():
+        pytest.skip("the default project needs the sim.simulate stage, which is not registered yet")
+    dest = tmp_path / "default"
+    api.init_project(path=dest)
+    pipe = api.load_project(project=dest)
+    if not any(d.uses == "sim.simulate" for d in pipe.stages.values()) or not pipe.units:
+        pytest.skip(
+            "the init scaffold does not simulate units yet (templates/project/pipeline.yaml)"
+        )
+    rep = api.run(project=dest, jobs=2, quiet=True)
+    assert rep.ok, rep.failed
+    assert len(rep.executed) == len(build_instances(pipe))
+    lock = (dest / "pipeline.lock").read_bytes()
+    again = api.run(project=dest, jobs=2, quiet=True)
+    assert again.executed == [] and (dest / "pipeline.lock").read_bytes() == lock
+    assert all(s.state == "up to date" for s in api.status(project=dest))
+
+
+def test_why_changed_names_library_and_version_changes() -> None:
+    from strapcal.pipeline.runner import why_changed
+
+    comps = {
+        "params": {"factor": 2.0},
+        "code": {"m": "new"},
+        "inputs": {"readings": "h2"},
+        "sources": {"s1/a.bin": "x", "s1/c.bin": "z"},
+        "libraries": {"numpy": "2.1", "scipy": "1.14"},
+        "strapcal": "0.2.0",
+        "key_scheme": 1,
+        "contract": 1,
+        "stage": "toy.scale",
+    }
+    entry = {
+        "params": {"factor": 1.0},
+        "code": {"m": "old"},
+        "inputs": {"readings": "h1"},
+        "sources": {"s1/a.bin": "y", "s1/b.bin": "w"},
+        "stage": "toy.scale",
+    }
+    lock = {"libraries": {"numpy": "2.0", "scipy": "1.14"}, "strapcal": "0.1.0", "key_scheme": 1}
+    assert why_changed(comps, entry, lock) == [
+        "param factor: 1.0 -> 2.0",
+        "code changed: module m",
+        "input 'readings' changed",
+        "source file changed: s1/a.bin",
+        "source file removed: s1/b.bin",
+        "source file added: s1/c.bin",
+        "library numpy: 2.0 -> 2.1",
+        "strapcal: 0.1.0 -> 0.2.0",
+    ]
+    assert why_changed(comps, None, lock) == ["never run (not in pipeline.lock)"]
