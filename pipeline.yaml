@@ -74,6 +74,7 @@ stages:
       gyr_residuals: gyr_triad.residuals
       convex_coefficients: acc_convex.coefficients
       thermal: thermal.thermal
+      thermal_status: thermal.status
     outs:
       html: reports/{unit}.html
 

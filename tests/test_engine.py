@@ -292,25 +292,36 @@ def test_init_scaffold(tmp_path: Path) -> None:
 
 
 def test_default_project_end_to_end(tmp_path: Path) -> None:
-    from strapcal.pipeline.registry import all_stages
+    """The repository's own project (== ``init --example``) runs, then reruns as a no-op."""
     from strapcal.pipeline.runner import build_instances
 
-    if "sim.simulate" not in all_stages():
-        pytest.skip("the default project needs the sim.simulate stage, which is not registered yet")
+    root_pipeline = Path(__file__).resolve().parents[1] / "pipeline.yaml"
     dest = tmp_path / "default"
-    api.init_project(path=dest)
+    api.init_project(path=dest, example=True)
+    assert (dest / "pipeline.yaml").read_bytes() == root_pipeline.read_bytes()
     pipe = api.load_project(project=dest)
-    if not any(d.uses == "sim.simulate" for d in pipe.stages.values()) or not pipe.units:
-        pytest.skip(
-            "the init scaffold does not simulate units yet (templates/project/pipeline.yaml)"
-        )
     rep = api.run(project=dest, jobs=2, quiet=True)
     assert rep.ok, rep.failed
     assert len(rep.executed) == len(build_instances(pipe))
+    html = (dest / "reports" / "sim-0001.html").read_text()
+    assert "Table 1" in html and "Table 4" in html
+    assert (dest / "reports" / "fleet.html").is_file()
     lock = (dest / "pipeline.lock").read_bytes()
     again = api.run(project=dest, jobs=2, quiet=True)
     assert again.executed == [] and (dest / "pipeline.lock").read_bytes() == lock
     assert all(s.state == "up to date" for s in api.status(project=dest))
+
+
+def test_datasets_scaffold_calibrates_simulated_recordings(tmp_path: Path) -> None:
+    """``init`` + ``simulate`` into datasets/ + ``run``: the ingest path end to end."""
+    dest = tmp_path / "proj"
+    assert cli(None, "init", str(dest)).returncode == 0
+    sim = cli(None, "simulate", "--units", "2", "--seed", "3", str(dest / "datasets"))
+    assert sim.returncode == 0, sim.stderr
+    rep = api.run(project=dest, jobs=2, quiet=True)
+    assert rep.ok, rep.failed
+    for unit in ("sim-0001", "sim-0002"):
+        assert (dest / "reports" / f"{unit}.html").is_file()
 
 
 def test_why_changed_names_library_and_version_changes() -> None:
@@ -346,3 +357,29 @@ def test_why_changed_names_library_and_version_changes() -> None:
         "strapcal: 0.1.0 -> 0.2.0",
     ]
     assert why_changed(comps, None, lock) == ["never run (not in pipeline.lock)"]
+
+
+def test_package_data_named_in_modules_enters_the_stage_fingerprint(tmp_path: Path) -> None:
+    """Editing a stage's templates changes its key like a code edit would."""
+    import importlib
+    import sys as _sys
+
+    from strapcal.pipeline.keys import data_fingerprint
+
+    pkg = tmp_path / "fpdata_pkg"
+    (pkg / "templates").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "templates" / "page.html").write_text("<p>{{ x }}</p>")
+    _sys.path.insert(0, str(tmp_path))
+    try:
+        importlib.invalidate_caches()
+        before = data_fingerprint("fpdata_pkg:templates")
+        assert before == data_fingerprint("fpdata_pkg:templates")
+        (pkg / "templates" / "page.html").write_text("<p>{{ y }}</p>")
+        assert data_fingerprint("fpdata_pkg:templates") != before
+    finally:
+        _sys.path.remove(str(tmp_path))
+    report_code = __import__("strapcal.pipeline.keys", fromlist=["stage_code"]).stage_code(
+        __import__("strapcal.pipeline.registry", fromlist=["get_stage"]).get_stage("report.unit")
+    )
+    assert not report_code["strapcal.report:templates"].startswith("unknown")

@@ -15,7 +15,6 @@ import pytest
 from strapcal.errors import ConfigError
 from strapcal.pipeline.registry import Blob, StageContext, get_stage
 from strapcal.report import Limits, ReportParams, allan_deviation, render_unit_report
-from strapcal.report._common import TEMPLATES_SHA256, template_digest
 from strapcal.report.demo import demo_unit_inputs
 from strapcal.report.svg import Series, fmt_tenths, nice_ticks, strip_histogram, xy_plot
 from strapcal.schemas import COEFFICIENTS, SEGMENTS, SESSIONS
@@ -447,14 +446,6 @@ def test_unit_stage_renders_the_certificate(base: dict[str, pl.DataFrame], doc: 
     assert {"axis_coefficients", "thermal", "failures", "truth"} <= set(spec.optional_inputs)
     out = spec.func(StageContext(unit=UNIT, inputs=base, units=(UNIT,)), ReportParams())
     assert out == {"html": doc}
-
-
-def test_template_digest_is_recorded_in_the_code() -> None:
-    # the engine fingerprints module source; the digest constant carries template edits into it
-    assert template_digest() == TEMPLATES_SHA256, "update TEMPLATES_SHA256 in report/_common.py"
-
-
-# ------------------------------------------------------------------ svg
 
 
 def test_fmt_tenths_matches_rounded_formatting() -> None:

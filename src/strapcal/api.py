@@ -59,8 +59,12 @@ def _as_pipeline(project: Pipeline | str | os.PathLike[str] | None) -> Pipeline:
     return load_pipeline(Path(project) if project is not None else Path.cwd())
 
 
-def init_project(*, path: str | os.PathLike[str]) -> Path:
+def init_project(*, path: str | os.PathLike[str], example: bool = False) -> Path:
     """Create a project scaffold in ``path`` (a copy of ``strapcal/templates/project/``).
+
+    The scaffold's pipeline reads recordings from ``datasets/``. With ``example=True`` its
+    pipeline is the self-contained example instead (``templates/example/pipeline.yaml``, the
+    same as this repository's own): a simulated unit that runs with no data.
 
     Raises
     ------
@@ -86,6 +90,9 @@ def init_project(*, path: str | os.PathLike[str]) -> Path:
                 files.append((crel, child.read_bytes()))
 
     walk(template, "")
+    if example:
+        demo = (resources.files("strapcal") / "templates" / "example" / PIPELINE_FILE).read_bytes()
+        files = [(rel, demo if rel == PIPELINE_FILE else data) for rel, data in files]
     for rel, _ in files:
         if (dest / rel).exists():
             raise ConfigError(f"{dest / rel} already exists: init needs an empty directory")

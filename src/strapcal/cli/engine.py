@@ -46,10 +46,13 @@ def _table(headers: list[str], rows: list[list[str]]) -> None:
 
 def init_cmd(
     directory: Path = typer.Argument(..., help="Directory to create the project in."),
+    example: bool = typer.Option(
+        False, "--example", help="Scaffold the self-contained example (a simulated unit) instead."
+    ),
 ) -> None:
     """Create a new project (pipeline.yaml, datasets/, stages/, reports/)."""
     try:
-        dest = _api().init_project(path=directory)
+        dest = _api().init_project(path=directory, example=example)
     except _errors() as exc:
         fail(str(exc))
     print(f"created project in {dest}", file=sys.stderr)

@@ -31,6 +31,7 @@ __all__ = [
     "instance_key",
     "key_components",
     "library_versions",
+    "data_fingerprint",
     "module_fingerprint",
     "params_json",
     "source_fingerprint",
@@ -100,11 +101,44 @@ def module_fingerprint(name: str) -> str:
     return fp
 
 
+def data_fingerprint(name: str) -> str:
+    """sha256 over the files of a package-data folder named ``"package:folder"``.
+
+    Templates and other data a stage reads through ``importlib.resources`` change its results
+    as much as code does; stages list such folders in ``modules`` (e.g.
+    ``"strapcal.report:templates"``). File names and bytes count, in sorted order.
+    """
+    package, _, folder = name.partition(":")
+    try:
+        spec = importlib.util.find_spec(package)
+    except (ImportError, ValueError):
+        spec = None
+    locations = list(spec.submodule_search_locations or []) if spec is not None else []
+    if not locations:
+        return "unknown-data:" + name
+    root = os.path.join(locations[0], folder)
+    h = hashlib.sha256()
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames.sort()
+        for fname in sorted(filenames):
+            path = os.path.join(dirpath, fname)
+            rel = os.path.relpath(path, root).replace(os.sep, "/")
+            with open(path, "rb") as fh:
+                h.update(rel.encode() + b"\0" + fh.read() + b"\0")
+    return h.hexdigest()
+
+
 def stage_code(spec: StageSpec) -> dict[str, str]:
-    """Fingerprints of the stage function's module and of ``spec.modules``, by module name."""
+    """Fingerprints of the stage function's module and of ``spec.modules``, by module name.
+
+    An entry ``"package:folder"`` names a package-data folder (:func:`data_fingerprint`).
+    """
     names = [spec.func.__module__, *spec.modules]
     out = {}
     for name in names:
+        if ":" in name:
+            out[name] = data_fingerprint(name)
+            continue
         # Plugin modules carry a content digest in their name; key them by a stable label.
         label = name.rsplit("_", 1)[0] if name.startswith("_strapcal_plugin_") else name
         out[label] = module_fingerprint(name)

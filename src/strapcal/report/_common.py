@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import functools
-import hashlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
 from typing import Any
 
 import jinja2
@@ -22,7 +20,6 @@ __all__ = [
     "REGISTRY",
     "RESIDUALS",
     "RESIDUAL_EXTRA",
-    "TEMPLATES_SHA256",
     "THERMAL_COLUMNS",
     "THERMAL_STATUS",
     "InputState",
@@ -32,7 +29,6 @@ __all__ = [
     "prepare_inputs",
     "present",
     "render_template",
-    "template_digest",
     "versions",
 ]
 
@@ -128,11 +124,6 @@ AUDIT: dict[str, pl.DataType] = {
     "flagged": pl.Boolean(),
     "reason": pl.String(),
 }
-
-#: sha256 of the packaged templates (:func:`template_digest`). The engine's cache key covers module
-#: source, not package data: this constant carries every template edit into the key (a test
-#: checks it is current).
-TEMPLATES_SHA256 = "10f928951e2199f854d1303b9aa4cfdf9349782a1f8d5cdaa472a75cbcda4b94"
 
 _CONTRACTS: dict[str, dict[str, pl.DataType]] = {
     "sessions": SESSIONS,
@@ -294,16 +285,6 @@ def _env() -> jinja2.Environment:
 def render_template(name: str, context: Mapping[str, Any]) -> bytes:
     """Render a packaged template (autoescaped) to UTF-8 bytes."""
     return _env().get_template(name).render(**context).encode("utf-8")
-
-
-def template_digest() -> str:
-    """sha256 over the packaged templates (names and bytes, sorted)."""
-    h = hashlib.sha256()
-    root = resources.files("strapcal.report") / "templates"
-    for item in sorted(root.iterdir(), key=lambda p: p.name):
-        if item.is_file():
-            h.update(item.name.encode() + b"\0" + item.read_bytes() + b"\0")
-    return h.hexdigest()
 
 
 def versions(extra: tuple[tuple[str, str], ...] = ()) -> list[tuple[str, str]]:

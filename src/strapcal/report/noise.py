@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import allantools
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -92,6 +91,8 @@ def allan_deviation(*, channel: str, values: ArrayLike, rate_hz: float, gyro: bo
     tau0 = 1.0 / rate_hz
     m = 2 ** np.arange(0, int(math.floor(math.log2(n / 3))) + 1)  # octave spacing, >= 3 clusters
     taus_in = m * tau0
+    import allantools  # imported here: it pulls in scipy.stats and costs about 1 s
+
     taus, adev, _, _ = allantools.oadev(y, rate=rate_hz, data_type="freq", taus=taus_in)
     taus = np.asarray(taus, dtype=np.float64)
     adev = np.asarray(adev, dtype=np.float64)

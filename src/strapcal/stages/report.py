@@ -30,6 +30,7 @@ _MODULES = (
     "strapcal.report.params",
     "strapcal.report.svg",
     "strapcal.report.unit",
+    "strapcal.report:templates",  # the jinja2 templates and stylesheet are part of the code
 )
 
 
