@@ -1,0 +1,712 @@
+"""Constrained and robust triad fits as sequential convex programs (cvxpy + Clarabel).
+
+The model is the one of the unconstrained fit: :mod:`strapcal.models` (Eq. 14, 15) with the
+residuals and analytic Jacobians of :mod:`strapcal.fit.residuals`. Each Gauss-Newton step is a
+convex problem in the step ``d`` on the linearised, whitened residual::
+
+    minimise    loss(W (r + J d)) + sum_j lambda_j |p_j + d_j|        (L1 on the angles, optional)
+    subject to  lo <= p + d <= hi                                      (box bounds, optional)
+                |d_j| <= Delta_j                                       (trust region)
+
+with ``loss`` the sum of squares (``box``, ``l1``) or the Huber function (``huber``). Steps are
+accepted when the true (nonlinear) cost falls, and the trust region grows or shrinks with the
+ratio of actual to predicted decrease. Without active constraints the iterates are exactly
+Gauss-Newton steps, so the fit converges to the unconstrained (``triad_lm``) answer; a final
+active-set polish solves the last step in closed form so that the two agree to solver precision.
+
+The problems are DPP-parametrised (``J``, ``r``, bounds, trust radius and L1 weights are
+``cp.Parameter``), compiled once per process and structure key ``(n_rows, n_free, variant,
+bound pattern)``, and re-solved per unit with Clarabel. cvxpy is imported on first use only.
+
+Parameters are column-scaled (each Jacobian column to unit norm) before they enter the convex
+problem; the Huber threshold and the L1 weight are in whitened units (standard deviations).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import polars as pl
+from numpy.typing import ArrayLike, NDArray
+
+from strapcal.errors import ConfigError, FitError
+from strapcal.fit.residuals import (
+    acc_norm_jacobian,
+    acc_norm_residual,
+    gyr_norm_jacobian,
+    gyr_norm_residual,
+    gyr_vector_jacobian,
+    gyr_vector_residual,
+)
+from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM
+from strapcal.schemas import COEFFICIENTS
+
+__all__ = [
+    "CONSTRAINTS",
+    "DEFAULT_ACC_BOUNDS",
+    "DEFAULT_GYR_BOUNDS",
+    "ActiveConstraint",
+    "Bounds",
+    "ConvexFit",
+    "Variant",
+    "check_bounds",
+    "compiled_problem_count",
+    "fit_acc_convex",
+    "fit_gyr_convex",
+    "solve_scp",
+]
+
+Array = NDArray[np.float64]
+Variant = Literal["box", "huber", "l1"]
+#: Bounds by parameter name: ``(lower, upper)``; ``-inf``/``inf`` for one-sided bounds.
+Bounds = Mapping[str, tuple[float, float]]
+
+#: Physical limits of low-cost MEMS triads (documented defaults; sensor presets may narrow them):
+#: misalignment within 3 degrees, bias within 2 m/s^2, scale within 15 %, nonlinearity within
+#: 1 %/g (about 1e-3 s^2/m).
+DEFAULT_ACC_BOUNDS: dict[str, tuple[float, float]] = {
+    **{p: (-0.05, 0.05) for p in ACC_PARAMS[0:3]},
+    **{p: (-2.0, 2.0) for p in ACC_PARAMS[3:6]},
+    **{p: (-0.15, 0.15) for p in ACC_PARAMS[6:9]},
+    **{p: (-1e-3, 1e-3) for p in ACC_PARAMS[9:12]},
+}
+#: Gyro: misalignment within 3 degrees, bias within 10 deg/s, scale within 15 %.
+DEFAULT_GYR_BOUNDS: dict[str, tuple[float, float]] = {
+    **{p: (-0.05, 0.05) for p in GYR_PARAMS[0:6]},
+    **{p: (-10.0, 10.0) for p in GYR_PARAMS[6:9]},
+    **{p: (-0.15, 0.15) for p in GYR_PARAMS[9:12]},
+}
+
+#: Schema of the ``constraints`` table: one row per bounded parameter of a fit.
+CONSTRAINTS: dict[str, pl.DataType] = {
+    "unit": pl.String(),
+    "session": pl.String(),
+    "sensor": pl.String(),
+    "method": pl.String(),
+    "parameter": pl.String(),
+    "bound": pl.String(),  # "lower" | "upper"
+    "limit": pl.Float64(),
+    "value": pl.Float64(),  # nullable: fitted value (null when unobservable)
+    "active": pl.Boolean(),
+}
+
+
+@dataclass(frozen=True)
+class ActiveConstraint:
+    """A bound the solution sits on."""
+
+    parameter: str
+    bound: Literal["lower", "upper"]
+    limit: float
+
+
+@dataclass(frozen=True)
+class ConvexFit:
+    """Result of a sequential convex fit.
+
+    ``params``/``se`` follow ``names``; ``se`` is NaN for unobservable parameters and for
+    parameters held on a bound (their uncertainty is not Gaussian). ``observable`` false means
+    the data cannot determine the parameter: it is held at its start value and reported null.
+    ``outliers`` marks residual rows beyond the Huber threshold (always false for other losses).
+    """
+
+    sensor: Literal["acc", "gyr"]
+    method: str
+    names: tuple[str, ...]
+    params: Array
+    se: Array
+    observable: NDArray[np.bool_]
+    converged: bool
+    n_iter: int
+    rms: float
+    cost: float
+    active: tuple[ActiveConstraint, ...]
+    bounds: dict[str, tuple[float, float]]
+    outliers: NDArray[np.bool_]
+    rank: int
+    condition: float
+    messages: tuple[str, ...] = field(default=())
+
+    def value(self, name: str) -> float:
+        """Fitted value of parameter ``name``."""
+        return float(self.params[self.names.index(name)])
+
+    def to_coefficients(
+        self, *, unit: str, session: str, temp_c: float | None = None
+    ) -> pl.DataFrame:
+        """Long-format rows (:data:`strapcal.schemas.COEFFICIENTS`); null where unobservable."""
+        uom = ACC_UOM if self.sensor == "acc" else GYR_UOM
+        rows: dict[str, list[Any]] = {c: [] for c in COEFFICIENTS}
+        for j, name in enumerate(self.names):
+            obs = bool(self.observable[j])
+            rows["unit"].append(unit)
+            rows["session"].append(session)
+            rows["sensor"].append(self.sensor)
+            rows["method"].append(self.method)
+            rows["parameter"].append(name)
+            rows["value"].append(float(self.params[j]) if obs else None)
+            se = float(self.se[j])
+            rows["se"].append(se if obs and math.isfinite(se) else None)
+            rows["uom"].append(uom[name])
+            rows["observable"].append(obs)
+            rows["temp_c"].append(temp_c)
+        return pl.DataFrame(rows, schema=COEFFICIENTS)
+
+    def constraints_frame(self, *, unit: str, session: str) -> pl.DataFrame:
+        """One row per finite bound (:data:`CONSTRAINTS`), ``active`` where the fit sits on it."""
+        act = {(a.parameter, a.bound) for a in self.active}
+        rows: dict[str, list[Any]] = {c: [] for c in CONSTRAINTS}
+        for name, (lo, hi) in sorted(self.bounds.items()):
+            j = self.names.index(name)
+            for kind, lim in (("lower", lo), ("upper", hi)):
+                if not math.isfinite(lim):
+                    continue
+                rows["unit"].append(unit)
+                rows["session"].append(session)
+                rows["sensor"].append(self.sensor)
+                rows["method"].append(self.method)
+                rows["parameter"].append(name)
+                rows["bound"].append(kind)
+                rows["limit"].append(float(lim))
+                rows["value"].append(float(self.params[j]) if self.observable[j] else None)
+                rows["active"].append((name, kind) in act)
+        return pl.DataFrame(rows, schema=CONSTRAINTS)
+
+
+def check_bounds(
+    bounds: Bounds, *, names: tuple[str, ...], nominal: ArrayLike | None = None
+) -> dict[str, tuple[float, float]]:
+    """Validate bounds; raise :class:`ConfigError` naming the first infeasible one.
+
+    Infeasible means an unknown parameter name, ``lower > upper``, or a box that excludes the
+    nominal value (``nominal``, zero perturbations by default), around which the solution of a
+    calibration of a working sensor lies.
+    """
+    nom = np.zeros(len(names)) if nominal is None else np.asarray(nominal, dtype=np.float64)
+    out: dict[str, tuple[float, float]] = {}
+    for name, pair in bounds.items():
+        if name not in names:
+            raise ConfigError(f"bounds: unknown parameter {name!r}; known: {', '.join(names)}")
+        try:
+            lo, hi = float(pair[0]), float(pair[1])
+        except (TypeError, ValueError, IndexError):
+            raise ConfigError(
+                f"bounds.{name}: expected [lower, upper] numbers, got {pair!r}"
+            ) from None
+        if math.isnan(lo) or math.isnan(hi):
+            raise ConfigError(f"bounds.{name}: NaN bound {pair!r}; use -inf/inf for no bound")
+        if lo > hi:
+            raise ConfigError(
+                f"bounds.{name}: infeasible, lower {lo:g} > upper {hi:g}; swap or widen them"
+            )
+        v = float(nom[names.index(name)])
+        if not lo <= v <= hi:
+            raise ConfigError(
+                f"bounds.{name}: [{lo:g}, {hi:g}] excludes the nominal value {v:g}, so no "
+                "physically plausible solution is feasible; widen the bounds to include it"
+            )
+        out[name] = (lo, hi)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# compiled DPP problems, one per structure key
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Compiled:
+    problem: Any
+    d: Any
+    J: Any
+    r: Any
+    tr: Any
+    lo: Any | None
+    hi: Any | None
+    pa: Any | None
+    lam: Any | None
+
+
+_CACHE: dict[tuple[Any, ...], _Compiled] = {}
+
+
+def compiled_problem_count() -> int:
+    """How many distinct convex problems this process has compiled (for tests and benchmarks)."""
+    return len(_CACHE)
+
+
+def _compiled(
+    n: int,
+    k: int,
+    loss: Literal["l2", "huber"],
+    delta: float,
+    lo_idx: tuple[int, ...],
+    hi_idx: tuple[int, ...],
+    l1_idx: tuple[int, ...],
+) -> _Compiled:
+    key = (n, k, loss, float(delta), lo_idx, hi_idx, l1_idx)
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit
+    import cvxpy as cp
+
+    d = cp.Variable(k)
+    jac = cp.Parameter((n, k))
+    res = cp.Parameter(n)
+    tr = cp.Parameter(k, nonneg=True)
+    e = res + jac @ d  # linearised whitened residual r + J d
+    obj = cp.sum_squares(e) if loss == "l2" else cp.sum(cp.huber(e, delta))  # type: ignore[arg-type]
+    cons = [d <= tr, -d <= tr]
+    lo = hi = pa = lam = None
+    if lo_idx:
+        lo = cp.Parameter(len(lo_idx))
+        cons.append(d[list(lo_idx)] >= lo)
+    if hi_idx:
+        hi = cp.Parameter(len(hi_idx))
+        cons.append(d[list(hi_idx)] <= hi)
+    if l1_idx:
+        pa = cp.Parameter(len(l1_idx))
+        lam = cp.Parameter(len(l1_idx), nonneg=True)
+        t = cp.Variable(len(l1_idx))
+        cons += [t >= pa + d[list(l1_idx)], t >= -(pa + d[list(l1_idx)])]
+        obj = obj + lam @ t
+    problem = cp.Problem(cp.Minimize(obj), cons)
+    if not problem.is_dpp():  # pragma: no cover - guards the formulation itself
+        raise RuntimeError("convex step problem is not DPP")
+    # The first solve after compiling takes a slightly different numerical path (last-bit
+    # differences) than later ones; solve once with placeholder values here, so that identical
+    # inputs give bit-identical results whether or not the problem was compiled before.
+    for prm in problem.parameters():
+        prm.value = np.ones(prm.shape)
+    if lo is not None:
+        lo.value = -np.ones(lo.shape)
+    out = _Compiled(problem, d, jac, res, tr, lo, hi, pa, lam)
+    _solve(out)
+    _CACHE[key] = out
+    return out
+
+
+def _solve(c: _Compiled) -> Array | None:
+    import cvxpy as cp
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "optimal_inaccurate" is checked below
+            c.problem.solve(
+                solver=cp.CLARABEL,
+                tol_gap_abs=1e-10,
+                tol_gap_rel=1e-10,
+                tol_feas=1e-10,
+            )
+    except cp.error.SolverError:
+        return None
+    if c.problem.status not in ("optimal", "optimal_inaccurate") or c.d.value is None:
+        return None
+    return np.asarray(c.d.value, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# the sequential convex programme
+# --------------------------------------------------------------------------------------------
+
+
+def _huber(x: Array, delta: float) -> Array:
+    a = np.abs(x)
+    return np.where(a <= delta, x * x, 2.0 * delta * a - delta * delta)
+
+
+def solve_scp(
+    *,
+    residual: Callable[[Array], Array],
+    jacobian: Callable[[Array], Array],
+    p0: ArrayLike,
+    names: tuple[str, ...],
+    sigma: ArrayLike,
+    loss: Literal["l2", "huber"] = "l2",
+    huber_delta: float = 2.0,
+    reject_sigma: float = 8.0,
+    bounds: Bounds | None = None,
+    l1_names: tuple[str, ...] = (),
+    l1_weight: float = 2.0,
+    fixed: tuple[str, ...] = (),
+    max_iter: int = 60,
+    tol: float = 1e-10,
+    rank_tol: float = 1e-7,
+    ideal_jacobian: Array | None = None,
+) -> dict[str, Any]:
+    """Generic sequential convex fit of ``residual(p)`` (see module docstring).
+
+    Parameters
+    ----------
+    residual, jacobian
+        Model-minus-reference residual (n,) and its Jacobian (n, k) at a full parameter vector.
+    sigma
+        Standard deviation of each residual row (whitening ``W = diag(1/sigma)``).
+    l1_weight
+        Soft-threshold level of the L1 penalty, in standard errors: an angle whose unconstrained
+        estimate is within ``l1_weight`` standard errors of zero is set to zero.
+    reject_sigma
+        Huber only: rows whose whitened residual exceeds this after convergence are gross
+        outliers (a knocked pose); they get zero weight and the fit is resumed, so they do not
+        drag it at all (``inf`` keeps plain Huber, whose influence is bounded but not zero).
+    fixed
+        Parameters held at ``p0`` (e.g. nonlinearity terms the design cannot separate).
+    ideal_jacobian
+        Jacobian of the idealised design (commanded directions) used for the structural
+        observability analysis; by default the Jacobian at ``p0``.
+
+    Returns
+    -------
+    dict
+        ``params, se, observable, converged, n_iter, cost, active, outliers, rank, condition,
+        messages`` (assembled into :class:`ConvexFit` by the public wrappers).
+    """
+    p = np.array(p0, dtype=np.float64)
+    k_all = len(names)
+    w = (
+        1.0
+        / np.broadcast_to(
+            np.asarray(sigma, dtype=np.float64), (len(residual(np.asarray(p0, dtype=np.float64))),)
+        )
+    ).copy()
+    bnd = dict(bounds or {})
+    lo_full = np.full(k_all, -np.inf)
+    hi_full = np.full(k_all, np.inf)
+    for name, (lo, hi) in bnd.items():
+        j = names.index(name)
+        lo_full[j], hi_full[j] = lo, hi
+    p = np.clip(p, lo_full, hi_full)
+    messages: list[str] = []
+
+    # observability at the start: rank of the column-scaled whitened Jacobian     (arch. 4)
+    free = np.array([n not in fixed for n in names])
+    j0 = (jacobian(p) if ideal_jacobian is None else np.asarray(ideal_jacobian)) * w[:, None]
+    if not np.all(np.isfinite(j0)):
+        raise FitError("convex fit: non-finite Jacobian at the start point; check the inputs")
+    observable = free.copy()
+    cols = np.flatnonzero(free)
+    norms = np.linalg.norm(j0[:, cols], axis=0)
+    observable[cols[norms == 0]] = False
+    cols = np.flatnonzero(observable)
+    js = j0[:, cols] / np.linalg.norm(j0[:, cols], axis=0)
+    sv, vt = np.linalg.svd(js, full_matrices=False)[1:]
+    rank = int(np.sum(sv > rank_tol * sv[0])) if sv.size else 0
+    condition = float(sv[0] / sv[-1]) if sv.size and sv[-1] > 0 else math.inf
+    if rank < len(cols):
+        null = vt[rank:].T  # columns span the unobservable combinations
+        weak = np.linalg.norm(null, axis=1) > 0.1
+        for j in cols[weak]:
+            observable[j] = False
+        messages.append(
+            "unobservable: " + ", ".join(names[j] for j in cols[weak]) + " (held at start value)"
+        )
+    cols = np.flatnonzero(observable)
+    k = len(cols)
+    if k == 0:
+        raise FitError("convex fit: no parameter is observable from these data")
+    n = len(w)
+
+    def cost_of(q: Array) -> float:
+        e = residual(q) * w
+        base = float(np.sum(e * e)) if loss == "l2" else float(np.sum(_huber(e, huber_delta)))
+        if l1_sel.size:
+            base += float(np.sum(lam_phys * np.abs(q[cols[l1_sel]])))
+        return base
+
+    l1_sel = np.array([i for i, j in enumerate(cols) if names[j] in l1_names], dtype=int)
+    lam_phys = np.zeros(0)
+    if l1_sel.size:
+        # lambda_j = 2 k / se_j: soft threshold at k standard errors (orthogonal-design lasso)
+        jf = (jacobian(p) * w[:, None])[:, cols]
+        cov = np.linalg.pinv(jf.T @ jf)
+        se0 = np.sqrt(np.maximum(np.diag(cov)[l1_sel], 1e-300))
+        lam_phys = 2.0 * l1_weight / se0
+    lo_sel = tuple(i for i, j in enumerate(cols) if math.isfinite(lo_full[j]))
+    hi_sel = tuple(i for i, j in enumerate(cols) if math.isfinite(hi_full[j]))
+    comp = _compiled(n, k, loss, huber_delta, lo_sel, hi_sel, tuple(int(i) for i in l1_sel))
+
+    rejected = np.zeros(n, dtype=bool)
+    converged = False
+    it = 0
+    # squared loss without penalty ends with closed-form Gauss-Newton steps on the final active
+    # set (below), so the convex iterations may stop once the active set has settled
+    step_tol = 1e-3 if (loss == "l2" and not l1_sel.size) else tol * 1e4
+    for _pass in range(4):  # Huber: gross outliers (|e| > reject_sigma) get zero weight
+        tr = np.full(k, 1e4)
+        cost = cost_of(p)
+        for it in range(1, max_iter + 1):  # noqa: B007 (it is reported after the loop)
+            jw = jacobian(p)[:, cols] * w[:, None]
+            scale = np.linalg.norm(jw, axis=0)
+            scale[scale == 0] = 1.0
+            comp.J.value = jw / scale
+            comp.r.value = residual(p) * w
+            comp.tr.value = tr
+            if comp.lo is not None:
+                comp.lo.value = (lo_full[cols] - p[cols])[list(lo_sel)] * scale[list(lo_sel)]
+            if comp.hi is not None:
+                comp.hi.value = (hi_full[cols] - p[cols])[list(hi_sel)] * scale[list(hi_sel)]
+            if comp.pa is not None and comp.lam is not None:
+                comp.pa.value = p[cols[l1_sel]] * scale[l1_sel]
+                comp.lam.value = lam_phys / scale[l1_sel]
+            ds = _solve(comp)
+            if ds is None:
+                tr *= 0.25
+                if np.max(tr) < 1e-12:
+                    messages.append("convex step failed repeatedly")
+                    break
+                continue
+            pred = float(comp.problem.value)
+            step = np.zeros(k_all)
+            step[cols] = ds / scale
+            trial = np.clip(p + step, lo_full, hi_full)
+            new_cost = cost_of(trial)
+            actual = cost - new_cost
+            predicted = cost - pred
+            if new_cost <= cost or actual >= -1e-14 * max(cost, 1.0):
+                p = trial
+                small = np.max(np.abs(ds)) < step_tol or abs(actual) <= tol * max(cost, 1e-30)
+                cost = new_cost
+                rho = actual / predicted if predicted > 0 else 1.0
+                if rho > 0.75:
+                    tr = np.minimum(tr * 2.0, 1e8)
+                elif rho < 0.25:
+                    tr *= 0.5
+                if small:
+                    converged = True
+                    break
+            else:
+                tr = np.minimum(tr, np.abs(ds) + 1e-12) * 0.25
+                if np.max(tr) < 1e-10:
+                    converged = bool(abs(actual) <= 1e-9 * max(cost, 1.0))
+                    break
+
+        if loss != "huber" or not math.isfinite(reject_sigma):
+            break
+        e_now = residual(p) * w
+        gross = (np.abs(e_now) > reject_sigma) & ~rejected
+        if not gross.any():
+            break
+        rejected |= gross
+        w[gross] = 0.0
+        cost = cost_of(p)
+        tr = np.full(k, 1e4)
+        converged = False
+    # active bounds
+    active: list[ActiveConstraint] = []
+    on_bound = np.zeros(k_all, dtype=bool)
+    for jj in cols:
+        j = int(jj)
+        span = (
+            max(hi_full[j] - lo_full[j], 1e-300) if math.isfinite(hi_full[j] - lo_full[j]) else 1.0
+        )
+        eps = 1e-7 * span
+        if math.isfinite(lo_full[j]) and p[j] <= lo_full[j] + eps:
+            active.append(ActiveConstraint(names[j], "lower", float(lo_full[j])))
+            on_bound[j] = True
+        elif math.isfinite(hi_full[j]) and p[j] >= hi_full[j] - eps:
+            active.append(ActiveConstraint(names[j], "upper", float(hi_full[j])))
+            on_bound[j] = True
+
+    # zeroed L1 angles are held as well
+    zero_l1 = np.zeros(k_all, dtype=bool)
+    if l1_sel.size:
+        for j in cols[l1_sel]:
+            if abs(p[j]) < 1e-9:
+                zero_l1[j] = True
+                p[j] = 0.0
+
+    e = residual(p) / np.asarray(sigma, dtype=np.float64) * np.ones(n)
+    outliers = (
+        ((np.abs(e) > huber_delta) | rejected) if loss == "huber" else np.zeros(n, dtype=bool)
+    )
+    inner = np.array([j for j in cols if not on_bound[j] and not zero_l1[j]], dtype=int)
+
+    # active-set polish: squared loss, nothing penalised -> finish with closed-form GN steps
+    if loss == "l2" and not l1_sel.size and inner.size:
+        for _ in range(3):
+            jw = jacobian(p)[:, inner] * w[:, None]
+            dp = np.linalg.lstsq(jw, -residual(p) * w, rcond=None)[0]
+            p[inner] += dp
+            if np.max(np.abs(dp * np.linalg.norm(jw, axis=0))) < 1e-12:
+                break
+        cost = cost_of(p)
+
+    # standard errors from the inliers, inflated by the reduced chi-square when above one
+    se = np.full(k_all, np.nan)
+    if inner.size:
+        keep = ~outliers
+        jw = (jacobian(p) * w[:, None])[keep][:, inner]
+        ew = (residual(p) * w)[keep]
+        dof = max(int(keep.sum()) - inner.size, 0)
+        s2 = max(1.0, float(ew @ ew) / dof) if dof > 0 else 1.0
+        try:
+            cov = np.linalg.inv(jw.T @ jw) * s2
+            se[inner] = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        except np.linalg.LinAlgError:
+            messages.append("singular information matrix at the solution")
+    if not converged:
+        messages.append(f"not converged after {it} iterations")
+    return {
+        "params": p,
+        "se": se,
+        "observable": observable,
+        "converged": converged,
+        "n_iter": it,
+        "cost": cost,
+        "active": tuple(active),
+        "outliers": outliers,
+        "rank": rank,
+        "condition": condition,
+        "messages": tuple(messages),
+        "rms": float(np.sqrt(np.mean(residual(p) ** 2))),
+    }
+
+
+def _variant_options(
+    variant: Variant, angle_names: tuple[str, ...]
+) -> tuple[Literal["l2", "huber"], tuple[str, ...]]:
+    if variant == "box":
+        return "l2", ()
+    if variant == "huber":
+        return "huber", ()
+    if variant == "l1":
+        return "l2", angle_names
+    raise ConfigError(f"convex fit: unknown variant {variant!r}; use box, huber or l1")
+
+
+def fit_acc_convex(
+    *,
+    f_o: ArrayLike,
+    g_local: float,
+    sigma: ArrayLike | float,
+    variant: Variant = "box",
+    p0: ArrayLike | None = None,
+    bounds: Bounds | None = None,
+    huber_delta: float = 2.0,
+    reject_sigma: float = 8.0,
+    l1_weight: float = 2.0,
+    fixed: tuple[str, ...] = (),
+    max_iter: int = 60,
+) -> ConvexFit:
+    """Accelerometer triad (Eq. 14) from static segment means, as a sequential convex fit.
+
+    Parameters
+    ----------
+    f_o : array_like, shape (n, 3)
+        Per-axis outputs ``F_o`` [m/s^2] of the static segments (nominal or fitted per-axis
+        conversion applied).
+    g_local
+        Local gravity magnitude [m/s^2].
+    sigma
+        Standard error of each segment's norm [m/s^2] (scalar or (n,)).
+    variant
+        ``"box"`` (bounds, squared loss), ``"huber"`` (bounds, Huber loss) or ``"l1"`` (bounds,
+        squared loss, L1 penalty on the angles).
+    bounds
+        ``{parameter: (lower, upper)}``; none by default (see :data:`DEFAULT_ACC_BOUNDS`).
+    huber_delta, reject_sigma
+        Huber threshold and gross-outlier rejection level, in standard errors (``huber``).
+    l1_weight
+        Soft threshold of the angle penalty in standard errors (``l1``).
+    fixed
+        Parameters held at their start value.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from strapcal.models import acc_inverse
+    >>> rng = np.random.default_rng(0)
+    >>> g = rng.normal(size=(18, 3)); g *= 9.81 / np.linalg.norm(g, axis=1, keepdims=True)
+    >>> truth = np.r_[1e-3, -2e-3, 5e-4, 0.1, -0.05, 0.2, 0.01, -0.02, 0.005, 0, 0, 0]
+    >>> fit = fit_acc_convex(f_o=acc_inverse(truth, g), g_local=9.81, sigma=1e-3,
+    ...                      fixed=("S_nl_x", "S_nl_y", "S_nl_z"))
+    >>> bool(np.allclose(fit.params, truth, atol=1e-8))
+    True
+    """
+    f = np.asarray(f_o, dtype=np.float64)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise FitError(f"convex acc fit: f_o must have shape (n, 3), got {f.shape}")
+    n = f.shape[0]
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,)).copy()
+    if np.any(~np.isfinite(sig)) or np.any(sig <= 0):
+        raise FitError("convex acc fit: sigma must be positive and finite")
+    loss, l1 = _variant_options(variant, ACC_PARAMS[0:3])
+    start = np.zeros(12) if p0 is None else np.asarray(p0, dtype=np.float64)
+    bnd = check_bounds(bounds or {}, names=ACC_PARAMS)
+    # structural observability on snapped directions: misalignment-sized components -> 0
+    u = f / np.linalg.norm(f, axis=1, keepdims=True)
+    ideal = np.where(np.abs(u) < 0.05, 0.0, u) * float(g_local)
+    out = solve_scp(
+        ideal_jacobian=acc_norm_jacobian(start, ideal, g_local),
+        residual=lambda p: acc_norm_residual(p, f, g_local),  # Eq. (14)
+        jacobian=lambda p: acc_norm_jacobian(p, f, g_local),
+        p0=start,
+        names=ACC_PARAMS,
+        sigma=sig,
+        loss=loss,
+        huber_delta=huber_delta,
+        reject_sigma=reject_sigma,
+        bounds=bnd,
+        l1_names=l1,
+        l1_weight=l1_weight,
+        fixed=fixed,
+        max_iter=max_iter,
+    )
+    return ConvexFit(sensor="acc", method=variant, names=ACC_PARAMS, bounds=bnd, **out)
+
+
+def fit_gyr_convex(
+    *,
+    w_o: ArrayLike,
+    w_ref: ArrayLike,
+    sigma: ArrayLike | float,
+    mode: Literal["norm", "vector"] = "norm",
+    variant: Variant = "box",
+    q0: ArrayLike | None = None,
+    bounds: Bounds | None = None,
+    huber_delta: float = 2.0,
+    reject_sigma: float = 8.0,
+    l1_weight: float = 2.0,
+    fixed: tuple[str, ...] = (),
+    max_iter: int = 60,
+) -> ConvexFit:
+    """Gyro triad (Eq. 15) from rate plateaus, as a sequential convex fit.
+
+    ``mode="norm"``: ``w_ref`` holds the reference rate magnitudes (n,) and only 3 of the 6
+    angles are observable (the others are reported unobservable); ``mode="vector"``: ``w_ref``
+    is the reference rate vector (n, 3) in the platform frame.
+    """
+    w = np.asarray(w_o, dtype=np.float64)
+    ref = np.asarray(w_ref, dtype=np.float64)
+    n_rows = w.shape[0] if mode == "norm" else 3 * w.shape[0]
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n_rows,)).copy()
+    loss, l1 = _variant_options(variant, GYR_PARAMS[0:6])
+    start = np.zeros(12) if q0 is None else np.asarray(q0, dtype=np.float64)
+    bnd = check_bounds(bounds or {}, names=GYR_PARAMS)
+    if mode == "norm":
+        res = lambda q: gyr_norm_residual(q, w, ref)  # noqa: E731  Eq. (15)
+        jac = lambda q: gyr_norm_jacobian(q, w, ref)  # noqa: E731
+    else:
+        res = lambda q: gyr_vector_residual(q, w, ref)  # noqa: E731
+        jac = lambda q: gyr_vector_jacobian(q, w, ref)  # noqa: E731
+    out = solve_scp(
+        residual=res,
+        jacobian=jac,
+        p0=start,
+        names=GYR_PARAMS,
+        sigma=sig,
+        loss=loss,
+        huber_delta=huber_delta,
+        reject_sigma=reject_sigma,
+        bounds=bnd,
+        l1_names=l1,
+        l1_weight=l1_weight,
+        fixed=fixed,
+        max_iter=max_iter,
+    )
+    return ConvexFit(sensor="gyr", method=variant, names=GYR_PARAMS, bounds=bnd, **out)

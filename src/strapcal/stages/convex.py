@@ -1,0 +1,177 @@
+"""Stage ``fit.acc_convex``: constrained, robust and sparse accelerometer triad fits.
+
+Methods (coefficient ``method`` names): ``box`` (bounds), ``huber`` (bounds + Huber loss against
+outlier segments), ``l1`` (bounds + L1 penalty on the angles), all sequential convex programs
+of :mod:`strapcal.fit.convex`, and ``ellipsoid_init`` (the global convex ellipsoid initialiser of
+:mod:`strapcal.fit.ellipsoid` followed by the iterated ``triad_lm`` fit: no starting point
+needed). The per-axis conversion is the one of ``fit.acc_triad`` (``fit.axis`` result, else the
+nominal sensor conversion).
+
+Outputs
+-------
+``coefficients``
+    COEFFICIENTS rows per (session, method).
+``constraints``
+    :data:`strapcal.fit.convex.CONSTRAINTS`: every finite bound of each bounded fit and whether
+    the solution sits on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from strapcal.errors import ConfigError, FitError
+from strapcal.fit.convex import CONSTRAINTS
+from strapcal.models import ACC_PARAMS, G0
+from strapcal.pipeline.registry import StageContext, Table, stage
+from strapcal.schemas import ACC, COEFFICIENTS
+from strapcal.stages.triad import _conversion, _means, _select_sessions, _usable
+
+__all__ = ["EXAMPLES", "AccConvexParams", "acc_convex"]
+
+_METHODS = ("box", "huber", "l1", "ellipsoid_init")
+
+
+@dataclass(frozen=True)
+class AccConvexParams:
+    """Params of ``fit.acc_convex``.
+
+    Attributes
+    ----------
+    sessions
+        Session ids or protocol names of the static-pose sessions.
+    methods
+        Any of ``box``, ``huber``, ``l1``, ``ellipsoid_init``.
+    bounds
+        ``{parameter: [lower, upper]}``; merged over :data:`DEFAULT_ACC_BOUNDS` when
+        ``default_bounds`` is true.
+    default_bounds
+        Start from the documented physical limits of low-cost MEMS triads.
+    huber_delta
+        Huber threshold in standard errors of a segment norm.
+    l1_weight
+        Soft threshold of the angle penalty, in standard errors.
+    g_local
+        Local gravity [m/s^2] (default ``g0``).
+    """
+
+    sessions: tuple[str, ...] = ("eighteen_position",)
+    methods: tuple[str, ...] = _METHODS
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    default_bounds: bool = True
+    huber_delta: float = 2.0
+    l1_weight: float = 2.0
+    g_local: float = G0
+
+    def __post_init__(self) -> None:
+        from strapcal.fit.convex import DEFAULT_ACC_BOUNDS, check_bounds
+
+        if (
+            isinstance(self.methods, str)
+            or not self.methods
+            or any(m not in _METHODS for m in self.methods)
+        ):
+            raise ConfigError(
+                f"fit.acc_convex: params.methods must be a list from {_METHODS}, got {self.methods!r}"
+            )
+        object.__setattr__(self, "methods", tuple(self.methods))
+        object.__setattr__(self, "sessions", tuple(self.sessions))
+        merged = {**(DEFAULT_ACC_BOUNDS if self.default_bounds else {}), **dict(self.bounds)}
+        check_bounds(merged, names=ACC_PARAMS)
+        if not self.huber_delta > 0 or not self.l1_weight >= 0:
+            raise ConfigError(
+                "fit.acc_convex: params.huber_delta must be > 0 and params.l1_weight >= 0"
+            )
+
+    def resolved_bounds(self) -> dict[str, tuple[float, float]]:
+        """The bounds the fits use."""
+        from strapcal.fit.convex import DEFAULT_ACC_BOUNDS
+
+        base = dict(DEFAULT_ACC_BOUNDS) if self.default_bounds else {}
+        base.update({k: (float(v[0]), float(v[1])) for k, v in self.bounds.items()})
+        return base
+
+
+@stage(
+    "fit.acc_convex",
+    params=AccConvexParams,
+    inputs=("segments", "sessions"),
+    optional_inputs=("axis",),
+    outputs={"coefficients": Table(COEFFICIENTS), "constraints": Table(CONSTRAINTS)},
+    modules=(
+        "strapcal.fit.convex",
+        "strapcal.fit.ellipsoid",
+        "strapcal.fit.residuals",
+        "strapcal.fit.triad",
+        "strapcal.models",
+    ),
+)
+def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataFrame]:
+    """Constrained / robust / sparse accelerometer triad fits and the convex initialiser."""
+    from strapcal.fit.convex import fit_acc_convex
+    from strapcal.fit.ellipsoid import fit_ellipsoid
+    from strapcal.fit.triad import fit_acc_triad
+
+    unit = ctx.unit or ""
+    segments = ctx.table("segments")
+    axis = ctx.inputs.get("axis")
+    axis_t = axis if isinstance(axis, pl.DataFrame) else None
+    bounds = params.resolved_bounds()
+    coeffs: list[pl.DataFrame] = []
+    cons: list[pl.DataFrame] = []
+    for row in _select_sessions(ctx.table("sessions"), params.sessions, unit):
+        session = row["session"]
+        seg = _usable(segments.filter(pl.col("session") == session), "static")
+        if seg.height == 0:
+            raise FitError(f"fit.acc_convex: session {session!r} has no accepted static segment")
+        offset, scale, _ = _conversion("acc", row, axis_t)
+        raw, raw_se = _means(seg, ACC, "n_eff_acc")
+        f_o = G0 * (raw - offset) / scale  # Eq. (10)
+        sigma3 = G0 * raw_se / np.abs(scale)
+        u = f_o / np.linalg.norm(f_o, axis=1, keepdims=True)
+        sig_n = np.sqrt(np.sum((u * sigma3) ** 2, axis=1))  # se of each norm
+        temp = seg["temp_c"].drop_nulls().mean() if seg["temp_c"].drop_nulls().len() else None
+        temp_c: Any = float(temp) if temp is not None else None  # type: ignore[arg-type]
+        fixed: tuple[str, ...] = ()
+        for method in params.methods:
+            if method == "ellipsoid_init":
+                ell = fit_ellipsoid(x=raw, radius=params.g_local)
+                start = ell.start(offset=offset, scale=scale)
+                fit = fit_acc_triad(f_o, sigma=sigma3, g_local=params.g_local, p0=start.p0)
+                coeffs.append(
+                    fit.to_coefficients(unit=unit, session=session, temp_c=temp_c).with_columns(
+                        pl.lit("ellipsoid_init").alias("method")
+                    )
+                )
+                continue
+            cfit = fit_acc_convex(
+                f_o=f_o,
+                g_local=params.g_local,
+                sigma=sig_n,
+                variant=method,  # type: ignore[arg-type]
+                bounds=bounds,
+                huber_delta=params.huber_delta,
+                l1_weight=params.l1_weight,
+                fixed=fixed,
+            )
+            coeffs.append(cfit.to_coefficients(unit=unit, session=session, temp_c=temp_c))
+            cons.append(cfit.constraints_frame(unit=unit, session=session))
+    return {
+        "coefficients": pl.concat(coeffs) if coeffs else pl.DataFrame(schema=COEFFICIENTS),
+        "constraints": pl.concat(cons) if cons else pl.DataFrame(schema=CONSTRAINTS),
+    }
+
+
+def _example() -> tuple[StageContext, Any]:
+    from strapcal.stages.triad import _example_tables
+
+    segs, sessions = _example_tables("static")
+    ctx = StageContext(unit="imu-1", inputs={"segments": segs, "sessions": sessions})
+    return ctx, AccConvexParams()
+
+
+EXAMPLES = {"fit.acc_convex": _example}

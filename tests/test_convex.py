@@ -1,0 +1,132 @@
+"""Sequential convex triad fits: agreement with triad_lm, bounds, Huber, L1, DPP caching."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from strapcal.errors import ConfigError
+from strapcal.fit.convex import compiled_problem_count, fit_acc_convex
+from strapcal.fit.triad import fit_acc_triad
+from strapcal.models import acc_inverse
+
+G = 9.80665
+SNL = ("S_nl_x", "S_nl_y", "S_nl_z")
+
+
+def _eighteen() -> np.ndarray:
+    d = [np.eye(3)[i] * s for i in range(3) for s in (1, -1)]
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        for si in (1, -1):
+            for sj in (1, -1):
+                v = np.zeros(3)
+                v[i], v[j] = si, sj
+                d.append(v / np.sqrt(2))
+    return np.array(d) * G
+
+
+TRUTH = np.r_[1.5e-3, -2e-3, 8e-4, 0.08, -0.05, 0.12, 0.01, -0.02, 0.005, 0, 0, 0]
+
+
+def _data(seed: int, truth: np.ndarray = TRUTH, sd: float = 2e-3) -> np.ndarray:
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    return acc_inverse(truth, _eighteen()) + rng.normal(scale=sd, size=(18, 3))
+
+
+def test_box_without_active_bounds_equals_triad_lm() -> None:
+    f = _data(1)
+    ref = fit_acc_triad(f, sigma=np.full((18, 3), 2e-3), g_local=G, fixed=dict.fromkeys(SNL, 0.0))
+    fit = fit_acc_convex(
+        f_o=f, g_local=G, sigma=2e-3, fixed=SNL, bounds={"b_x": (-1.0, 1.0), "dS_z": (-0.1, 0.1)}
+    )
+    assert fit.converged and not fit.active
+    np.testing.assert_allclose(fit.params, ref.vector, atol=1e-6)
+    # and the fit recovers the truth within a few standard errors
+    z = np.abs(fit.params[:9] - TRUTH[:9]) / fit.se[:9]
+    assert np.all(z < 5)
+
+
+def test_bounds_hold_when_noise_pushes_out() -> None:
+    truth = TRUTH.copy()
+    truth[3] = 0.0  # b_x right on the lower bound
+    hits = 0
+    for seed in range(6):
+        f = _data(10 + seed, truth, sd=5e-3)
+        fit = fit_acc_convex(f_o=f, g_local=G, sigma=5e-3, fixed=SNL, bounds={"b_x": (0.0, 1.0)})
+        free = fit_acc_convex(f_o=f, g_local=G, sigma=5e-3, fixed=SNL)
+        assert fit.value("b_x") >= -1e-12
+        if free.value("b_x") < 0:
+            hits += 1
+            assert [a.parameter for a in fit.active] == ["b_x"]
+            cons = fit.constraints_frame(unit="u", session="s")
+            row = cons.filter((cons["parameter"] == "b_x") & (cons["bound"] == "lower"))
+            assert row["active"].to_list() == [True]
+    assert hits >= 1  # the noise did push the unconstrained estimate out at least once
+
+
+def test_huber_ignores_one_bumped_pose() -> None:
+    f = _data(3)
+    clean = fit_acc_convex(f_o=np.delete(f, 7, axis=0), g_local=G, sigma=2e-3, fixed=SNL)
+    bumped = f.copy()
+    bumped[7] *= 1.03  # a knocked pose: 0.3 m/s^2 off in norm, 150 standard errors
+    box = fit_acc_convex(f_o=bumped, g_local=G, sigma=2e-3, fixed=SNL)
+    hub = fit_acc_convex(f_o=bumped, g_local=G, sigma=2e-3, fixed=SNL, variant="huber")
+    se = clean.se[:9]
+    assert np.max(np.abs(box.params[:9] - clean.params[:9]) / se) > 5
+    assert np.max(np.abs(hub.params[:9] - clean.params[:9]) / se) < 1.5
+    assert np.flatnonzero(hub.outliers).tolist() == [7]
+
+
+def test_l1_zeroes_absent_misalignment() -> None:
+    truth = TRUTH.copy()
+    truth[0:3] = 0.0
+    f = _data(4, truth)
+    fit = fit_acc_convex(f_o=f, g_local=G, sigma=2e-3, fixed=SNL, variant="l1", l1_weight=3.0)
+    assert np.count_nonzero(fit.params[0:3]) <= 1
+    big = fit_acc_convex(f_o=_data(4), g_local=G, sigma=2e-3, fixed=SNL, variant="l1")
+    assert np.all(np.abs(big.params[0:3]) > 0)  # real angles (>= 4 se) survive
+
+
+def test_problems_compile_once_and_are_dpp() -> None:
+    fit_acc_convex(f_o=_data(5), g_local=G, sigma=2e-3, fixed=SNL, variant="huber")
+    n = compiled_problem_count()
+    fit_acc_convex(f_o=_data(6), g_local=G, sigma=2e-3, fixed=SNL, variant="huber")
+    assert compiled_problem_count() == n
+    from strapcal.fit.convex import _CACHE
+
+    assert all(c.problem.is_dpp() for c in _CACHE.values())
+
+
+@pytest.mark.parametrize(
+    ("bounds", "needle"),
+    [
+        ({"b_x": (0.2, 0.1)}, "lower 0.2 > upper 0.1"),
+        ({"dS_y": (0.1, 0.2)}, "excludes the nominal"),
+    ],
+)
+def test_infeasible_bounds_are_named(bounds: dict[str, tuple[float, float]], needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle):
+        fit_acc_convex(f_o=_data(7), g_local=G, sigma=2e-3, bounds=bounds)
+
+
+def test_six_poses_report_unobservable_angles() -> None:
+    six = _eighteen()[:6]
+    f = acc_inverse(TRUTH, six)
+    fit = fit_acc_convex(f_o=f, g_local=G, sigma=2e-3)
+    coef = fit.to_coefficients(unit="u", session="s")
+    angles = coef.filter(coef["parameter"].is_in(["theta_yz", "theta_xy", "theta_zx"]))
+    assert angles["observable"].to_list() == [False] * 3
+    assert angles["value"].null_count() == 3
+
+
+def test_gyro_vector_variant_recovers_rate_table_truth() -> None:
+    from strapcal.fit.convex import fit_gyr_convex
+    from strapcal.models import gyr_inverse
+
+    q = np.r_[3e-3, -2e-3, 1e-3, 2e-3, -1e-3, 4e-3, 0.5, -0.3, 0.2, 0.02, -0.01, 0.015]
+    d = _eighteen() / G * 100.0  # 18 rate vectors of 100 deg/s
+    rng = np.random.default_rng(np.random.SeedSequence(8))
+    w_o = gyr_inverse(q, d) + rng.normal(scale=0.01, size=d.shape)
+    fit = fit_gyr_convex(w_o=w_o, w_ref=d, sigma=0.01, mode="vector", bounds={"dS_x": (-0.1, 0.1)})
+    assert fit.converged and np.all(fit.observable)
+    assert np.all(np.abs(fit.params - q) / fit.se < 5)
