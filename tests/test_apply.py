@@ -134,3 +134,17 @@ def test_cli_apply_export_import(tmp_path: Path) -> None:
         ],
     )
     assert res.exit_code != 0  # --rate is required
+
+
+def test_api_apply_reads_a_calibration_file(tmp_path: Path) -> None:
+    from strapcal import api
+
+    df, sections, fs = _counts_session(17)
+    cal = _calibrate(df, sections, fs)
+    path = tmp_path / "cal.json"
+    path.write_text(dumps_calibration(cal, fmt="json"))
+    direct = apply_calibration(cal, df, acc_raw_unit="counts", gyr_raw_unit="counts")
+    via_api = api.apply(
+        path, df, acc_raw_unit="counts", gyr_raw_unit="counts", sensor_model="mpu6050"
+    )
+    assert via_api.equals(direct)

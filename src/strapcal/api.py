@@ -36,6 +36,7 @@ from strapcal.pipeline.store import STATE_DIR, TMP_PREFIX, read_parquet_bytes, s
 
 __all__ = [
     "DiffRow",
+    "apply",
     "GcReport",
     "InstanceStatus",
     "Pipeline",
@@ -396,3 +397,31 @@ def metrics_diff(
     """Metrics that differ between ``git show REV:pipeline.lock`` and the working pipeline.lock."""
     root = Path(project or Path.cwd()).resolve()
     return _diff(root, rev, "metrics")
+
+
+def apply(
+    cal: Any,
+    samples: Any,
+    *,
+    acc_raw_unit: str,
+    gyr_raw_unit: str,
+    sensor_model: str | None = None,
+) -> Any:
+    """Apply a calibration to raw samples (see :func:`strapcal.apply.apply_calibration`).
+
+    ``cal`` is a :class:`strapcal.calfile.Calibration` (or a path to a calibration file);
+    ``samples`` a frame with the SAMPLES columns in the declared raw units. Returns calibrated
+    ``acc_x..z`` [m/s^2] and ``gyr_x..z`` [deg/s] in the platform frame.
+    """
+    from strapcal.apply import apply_calibration
+    from strapcal.calfile import read_calibration
+
+    if isinstance(cal, str | os.PathLike):
+        cal = read_calibration(Path(cal), sensor_model=sensor_model)
+    return apply_calibration(
+        cal,
+        samples,
+        acc_raw_unit=acc_raw_unit,
+        gyr_raw_unit=gyr_raw_unit,
+        sensor_model=sensor_model,
+    )
