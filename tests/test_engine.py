@@ -168,6 +168,36 @@ def test_keep_going_caches_other_units_and_reports_failure(tmp_path: Path) -> No
     assert plain.returncode != 0 and "slow@u2" in plain.stderr
 
 
+def test_keep_going_still_certifies_a_failed_unit_and_the_fleet(tmp_path: Path) -> None:
+    """A stage with a ``failures`` input runs anyway and says what failed; collect stages carry
+    on with the units that succeeded."""
+    extra = (
+        "  slow:\n    uses: toy.sleep\n    deps: {readings: scaled.readings}\n"
+        "    params: {fail_units: [u2]}\n"
+        "  cert:\n    uses: toy.certificate\n    deps: {readings: slow.readings}\n"
+        "    outs: {html: 'reports/cert-{unit}.html'}\n"
+        "  fleet:\n    uses: toy.summary\n    collect: units\n    deps: [slow.readings]\n"
+    )
+    root = make_project(tmp_path, extra_stages=extra)
+    rep = run_json(root, "--keep-going", "-j", "2", ok=False)
+    assert rep["_returncode"] == 1 and list(rep["failed"]) == ["slow@u2"]
+    assert {"cert@u1", "cert@u2", "cert@u3", "fleet"} <= set(rep["executed"])
+    assert (root / "reports" / "cert-u1.html").read_text() == "PASS u1 2 readings"
+    failed_page = (root / "reports" / "cert-u2.html").read_text()
+    assert failed_page.startswith("FAILED slow@u2: unit u2: configured to fail")
+    lock = yaml.safe_load((root / "pipeline.lock").read_text())
+    fleet = api.show(project=root, instance="fleet", output="summary")
+    assert pl.read_parquet(fleet.path)["unit"].to_list() == ["u1", "u3"]
+    assert "cert@u2" in lock["instances"]
+    # a rerun is all cache hits, failure included
+    again = run_json(root, "--keep-going", ok=False)
+    assert again["executed"] == [] and "cert@u2" in again["cached"]
+    # without --keep-going nothing downstream of the failure runs
+    root2 = make_project(tmp_path, name="strict", extra_stages=extra)
+    strict = run_json(root2, "-j", "1", ok=False)
+    assert "cert@u2" not in strict["executed"] and not (root2 / "reports" / "cert-u2.html").exists()
+
+
 def test_schema_violation_names_stage_and_column(tmp_path: Path) -> None:
     extra = "  broken:\n    uses: toy.badschema\n    deps: {readings: src.readings}\n"
     root = make_project(tmp_path, extra_stages=extra, extra_plugins=", bad.py")

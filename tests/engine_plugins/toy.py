@@ -111,6 +111,27 @@ def toy_report(ctx: StageContext, params: ReportParams) -> dict[str, bytes]:
     }
 
 
+@dataclass(frozen=True)
+class CertificateParams:
+    """Params of ``toy.certificate``."""
+
+
+@stage(
+    "toy.certificate",
+    params=CertificateParams,
+    optional_inputs=("readings", "failures"),
+    outputs={"html": Blob(".html")},
+)
+def toy_certificate(ctx: StageContext, params: CertificateParams) -> dict[str, bytes]:
+    """A page that says what failed upstream, like the unit certificate does."""
+    failures = ctx.inputs.get("failures")
+    if isinstance(failures, pl.DataFrame) and failures.height:
+        lines = [f"{r['instance']}: {r['error']}" for r in failures.iter_rows(named=True)]
+        return {"html": ("FAILED " + "; ".join(lines)).encode()}
+    n = ctx.table("readings").height
+    return {"html": f"PASS {ctx.unit} {n} readings".encode()}
+
+
 def _readings(unit: str = "u1") -> pl.DataFrame:
     return pl.DataFrame(
         {"unit": [unit, unit], "name": ["a.bin", "b.bin"], "value": [0.25, 0.5]}, schema=READINGS
@@ -118,6 +139,10 @@ def _readings(unit: str = "u1") -> pl.DataFrame:
 
 
 EXAMPLES = {
+    "toy.certificate": lambda: (
+        StageContext(unit="u1", inputs={"readings": _readings()}),
+        CertificateParams(),
+    ),
     "toy.scale": lambda: (
         StageContext(unit="u1", inputs={"readings": _readings()}),
         ScaleParams(offset=1.0),

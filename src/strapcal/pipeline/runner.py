@@ -39,6 +39,8 @@ from strapcal.pipeline.store import (
     StatCache,
     atomic_write_bytes,
     canonical_json,
+    object_relpath,
+    parquet_bytes,
     read_record,
     sha256_bytes,
     write_record,
@@ -68,6 +70,24 @@ class Instance:
     inputs: dict[str, tuple[bool, list[tuple[str, str]]]]
     upstream: tuple[str, ...]
     downstream: list[str] = field(default_factory=list)
+
+
+#: Input role through which the engine tells a stage which upstream instances failed.
+FAILURES_ROLE = "failures"
+
+#: Columns of the ``failures`` table (all strings; ``unit`` null for collect instances).
+FAILURES_COLUMNS = ("unit", "stage", "instance", "error")
+
+
+def accepts_failures(decl: StageDecl) -> bool:
+    """Stages with an optional ``failures`` input (reports) run even when upstream failed.
+
+    With ``--keep-going``, such an instance runs with the inputs that exist and a ``failures``
+    table naming what failed and why, so a unit whose fit failed still gets a certificate that
+    says so. Collect stages also run on the units that succeeded when a per-unit upstream
+    failed (the failed units are left out of their stacked inputs).
+    """
+    return FAILURES_ROLE in decl.spec.optional_inputs
 
 
 def build_instances(pipe: Pipeline) -> dict[str, Instance]:
@@ -210,15 +230,33 @@ class _Resolver:
         found.update(self.protocols())
         return dict(sorted(found.items()))
 
-    def resolve(self, iid: str, outputs: Mapping[str, Mapping[str, ObjectRef]]) -> _Resolved:
+    def resolve(
+        self,
+        iid: str,
+        outputs: Mapping[str, Mapping[str, ObjectRef]],
+        failures: Mapping[str, str] | None = None,
+    ) -> _Resolved:
+        """Key, components and task inputs of ``iid``.
+
+        ``failures`` (upstream instance -> error) is given for an instance that runs although
+        some of its upstream failed (see :func:`accepts_failures`): inputs of dead upstreams are
+        left out (stacked inputs keep the units that succeeded) and the failures are passed as
+        the ``failures`` table, whose hash enters the key.
+        """
         inst = self.instances[iid]
         decl = inst.decl
         in_hashes: dict[str, str | list[str]] = {}
         task_inputs: dict[str, tuple[bool, list[tuple[str, str]]]] = {}
         for role, (stacked, refs) in inst.inputs.items():
-            objs = [outputs[up][out] for up, out in refs]
+            objs = [outputs[up][out] for up, out in refs if up in outputs]
+            if not objs and (not stacked or failures):
+                continue  # only reachable for an instance that tolerates failed upstream
             task_inputs[role] = (stacked, [(o.path, o.hash) for o in objs])
             in_hashes[role] = [o.hash for o in objs] if stacked else objs[0].hash
+        if failures:
+            ref = self.failures_object(failures)
+            task_inputs[FAILURES_ROLE] = (False, [(ref.path, ref.hash)])
+            in_hashes[FAILURES_ROLE] = ref.hash
         sources = self.sources(inst.unit) if decl.spec.sources and inst.unit is not None else {}
         comps = key_components(
             spec=decl.spec,
@@ -230,6 +268,23 @@ class _Resolver:
         )
         key = instance_key(comps)
         return _Resolved(key, comps, sources, task_inputs, read_record(self.pipe.root, key))
+
+    def failures_object(self, failures: Mapping[str, str]) -> ObjectRef:
+        """Store the ``failures`` table (unit, stage, instance, error) as an object."""
+        import polars as pl
+
+        rows = []
+        for up, error in sorted(failures.items()):
+            stage, _, unit = up.partition("@")
+            rows.append({"unit": unit or None, "stage": stage, "instance": up, "error": error})
+        frame = pl.DataFrame(rows, schema={c: pl.String for c in FAILURES_COLUMNS})
+        data = parquet_bytes(frame)
+        digest = sha256_bytes(data)
+        rel = object_relpath("_failures", digest, ".parquet")
+        if self.stat.hash(rel) != digest:
+            atomic_write_bytes(self.pipe.root / rel, data)
+            self.stat.remember(rel, digest)
+        return ObjectRef(digest, rel, len(data))
 
     def valid_outputs(self, record: Mapping[str, Any]) -> dict[str, ObjectRef] | None:
         """The record's outputs if every object is present and intact (corrupt ones are removed)."""
@@ -537,16 +592,37 @@ def run_pipeline(
                     if not waiting[down]:
                         ready.append(down)
 
-        def skip_downstream(iid: str) -> None:
-            stack = list(instances[iid].downstream)
+        #: instances that run despite failed upstream: instance -> {failed instance: error}
+        failed_up: dict[str, dict[str, str]] = {}
+        started: set[str] = set()
+
+        def tolerates(down: str, via: str) -> bool:
+            if not keep_going:
+                return False
+            decl = instances[down].decl
+            if accepts_failures(decl):
+                return True
+            # a collect stage carries on with the units that succeeded
+            return decl.fanout == "collect" and instances[via].unit is not None
+
+        def skip_downstream(iid: str, error: str) -> None:
+            stack = [(d, iid) for d in instances[iid].downstream]
             while stack:
-                d = stack.pop()
-                if d in waiting and d not in report.skipped:
-                    report.skipped.append(d)
-                    dropped.add(d)
-                    waiting.pop(d)
-                    progress.advance(instances[d].decl.name)
-                    stack.extend(instances[d].downstream)
+                d, via = stack.pop()
+                if d not in waiting or d in report.skipped:
+                    continue
+                if tolerates(d, via):
+                    if accepts_failures(instances[d].decl):
+                        failed_up.setdefault(d, {})[iid] = error
+                    waiting[d].discard(via)
+                    if not waiting[d] and d not in started:
+                        ready.append(d)
+                    continue
+                report.skipped.append(d)
+                dropped.add(d)
+                waiting.pop(d)
+                progress.advance(instances[d].decl.name)
+                stack.extend((dd, d) for dd in instances[d].downstream)
 
         try:
             with contextlib.ExitStack() as stack:
@@ -554,11 +630,12 @@ def run_pipeline(
                 while ready or running:
                     while ready and not stop and len(running) < capacity:
                         iid = ready.popleft()
-                        if iid not in waiting:
+                        if iid not in waiting or iid in started:
                             continue
+                        started.add(iid)
                         t0 = time.perf_counter()
                         inst = instances[iid]
-                        res = resolver.resolve(iid, outputs)
+                        res = resolver.resolve(iid, outputs, failed_up.get(iid))
                         refs = None
                         if res.record is not None and iid not in forced:
                             refs = resolver.valid_outputs(res.record)
@@ -637,6 +714,7 @@ def run_pipeline(
                             # An input object was corrupted after the driver checked it: drop it
                             # and recompute its producer, then this instance.
                             retried.add(iid)
+                            started.discard(iid)
                             for rel in result.corrupt:
                                 with contextlib.suppress(FileNotFoundError):
                                     os.unlink(root / rel)
@@ -647,13 +725,14 @@ def run_pipeline(
                                         report.cached = [c for c in report.cached if c != up]
                                         waiting[up] = set()
                                         waiting[iid].add(up)
+                                        started.discard(up)
                                         ready.append(up)
                         else:
                             report.failed[iid] = result.error
                             dropped.add(iid)
                             waiting.pop(iid, None)
                             progress.advance(instances[iid].decl.name)
-                            skip_downstream(iid)
+                            skip_downstream(iid, result.error)
                             if not keep_going:
                                 stop = True
                                 for f in list(running):
