@@ -6,9 +6,10 @@ Usage::
     python benchmarks/engine.py --quick    # 50 units
     python benchmarks/engine.py --units 200 --stages toy -j 2
 
-``--stages default`` runs the project scaffold of ``strapcal init`` (its stages must be
-registered, ``sim.simulate`` among them) over N explicit units; ``--stages toy`` (the fallback, and
-what ``auto`` picks while the default stages do not exist) runs four stages of realistic data size
+``--stages default`` runs the example project (``strapcal init --example``, the repository's own
+pipeline: simulation, segments, per-axis, triad and convex fits, temperature model, certificates,
+registry, audit, fleet report) over N explicit units; ``--stages toy`` runs four stages of
+realistic data size
 written into the project as a plugin: a source stage parsing a 160 kB raw file per unit into a
 10 000-row table, a per-segment aggregation, a small least-squares fit with a metrics table, and a
 fleet collect stage. Prints a table and writes ``benchmarks/results/engine.json``.
@@ -108,7 +109,7 @@ def make_default(root: Path, n: int) -> None:
 
     import strapcal.api as api
 
-    api.init_project(path=root)
+    api.init_project(path=root, example=True)
     text = (root / "pipeline.yaml").read_text()
     units = "[" + ", ".join(f"imu-{i:04d}" for i in range(n)) + "]"
     (root / "pipeline.yaml").write_text(re.sub(r"(?m)^units:.*$", f"units: {units}", text))
@@ -153,7 +154,7 @@ def main() -> None:
     if kind == "auto":
         from importlib import resources
 
-        template = (resources.files("strapcal") / "templates/project/pipeline.yaml").read_text()
+        template = (resources.files("strapcal") / "templates/example/pipeline.yaml").read_text()
         ready = "sim.simulate" in all_stages() and "sim.simulate" in template
         kind = "default" if ready else "toy"
     with tempfile.TemporaryDirectory(prefix="strapcal-bench-") as tmp:
