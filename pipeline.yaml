@@ -50,6 +50,19 @@ stages:
     foreach: units
     deps: {segments: segment.segments, sessions: simulate.sessions, axis: axis.coefficients}
 
+  truth:
+    uses: sim.truth_for_fit
+    foreach: units
+    deps:
+      truth: simulate.truth
+      truth_segments: simulate.truth_segments
+      sessions: simulate.sessions
+      segments: segment.segments
+      axis: axis.coefficients
+      axis_points: axis.points
+      acc_triad: acc_triad.coefficients
+      gyr_triad: gyr_triad.coefficients
+
   thermal:
     uses: thermal.fit
     foreach: units
@@ -65,7 +78,7 @@ stages:
       sessions: simulate.sessions
       segments: segment.segments
       samples: simulate.samples
-      truth: simulate.truth
+      truth: truth.truth
       axis_coefficients: axis.coefficients
       axis_points: axis.points
       acc_coefficients: acc_triad.coefficients
