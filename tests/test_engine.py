@@ -335,6 +335,11 @@ def test_default_project_end_to_end(tmp_path: Path) -> None:
     assert len(rep.executed) == len(build_instances(pipe))
     html = (dest / "reports" / "sim-0001.html").read_text()
     assert "Table 1" in html and "Table 4" in html
+    # provenance: the certificate names its own pipeline.lock entry and cache key
+    key = yaml.safe_load((dest / "pipeline.lock").read_text())["instances"]["report@sim-0001"][
+        "key"
+    ]
+    assert f"report@sim-0001 (cache key {key})" in html
     assert (dest / "reports" / "fleet.html").is_file()
     lock = (dest / "pipeline.lock").read_bytes()
     again = api.run(project=dest, jobs=2, quiet=True)

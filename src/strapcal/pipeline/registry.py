@@ -76,6 +76,11 @@ class StageContext:
         The unit ids of the project (all of them for ``collect`` instances).
     project
         The project name from pipeline.yaml.
+    instance
+        The instance id (``stage@unit`` or ``stage``) and ``key`` its cache key, as recorded in
+        pipeline.lock: provenance that pins the code, params, inputs and library versions a
+        result came from (reports print them). Computing the key does not involve them, so
+        they never change it.
     """
 
     unit: str | None
@@ -83,6 +88,8 @@ class StageContext:
     sources: Mapping[str, bytes] = field(default_factory=dict)
     units: tuple[str, ...] = ()
     project: str = ""
+    instance: str = ""
+    key: str = ""
 
     def table(self, role: str) -> pl.DataFrame:
         """The table input bound to ``role`` (raises a clear error when it is absent or a blob)."""

@@ -661,6 +661,7 @@ def run_pipeline(
                             params=inst.decl.params_raw,
                             inputs=res.inputs,
                             sources=res.sources,
+                            key=res.key,
                         )
                         if pool is None:  # started only when something has to run
                             pool = stack.enter_context(

@@ -35,6 +35,8 @@ class TaskSpec:
     inputs: dict[str, tuple[bool, list[tuple[str, str]]]]
     #: source name (``<relpath under datasets/<unit>/>`` or ``protocols/<file>``) -> (relpath, sha256)
     sources: dict[str, tuple[str, str]] = field(default_factory=dict)
+    #: the instance's cache key (passed to the stage as provenance)
+    key: str = ""
 
 
 @dataclass(frozen=True)
@@ -138,7 +140,13 @@ def execute_task(task: TaskSpec) -> TaskResult:
         }
         read_seconds = time.perf_counter() - tr
         ctx = StageContext(
-            unit=task.unit, inputs=inputs, sources=sources, units=task.units, project=task.project
+            unit=task.unit,
+            inputs=inputs,
+            sources=sources,
+            units=task.units,
+            project=task.project,
+            instance=task.instance,
+            key=task.key,
         )
         ts = time.perf_counter()
         produced = spec.func(ctx, params)

@@ -316,6 +316,8 @@ def render_fleet_report(
         "audit_rows": audit_rows,
         "audit_reason": audit_reason,
         "lock_hash": params.lock_hash,
+        "lock_entry": params.instance,
+        "lock_key": params.key,
         "versions": versions(params.versions),
         "method": params.method,
         "inputs": [states[r] for r in FLEET_INPUTS if states[r].status != "absent"],

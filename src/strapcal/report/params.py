@@ -109,7 +109,11 @@ class ReportParams:
     required_inputs
         Input roles without which a unit is marked FAIL (missing or empty).
     lock_hash
-        sha256 of ``pipeline.lock`` when the engine gives it (printed in the provenance).
+        sha256 of a ``pipeline.lock`` to print in the provenance (for a certificate rendered
+        after a run). Within a run the lock is written after the reports, so the certificate
+        prints instead its own pipeline.lock entry and cache key (``instance``, ``key``, filled
+        by the report stage from the engine's provenance), which pin code, params, inputs and
+        library versions.
     versions
         Extra ``name -> version`` pairs to print (e.g. given by the engine); strapcal and the
         numerical libraries are always listed.
@@ -126,6 +130,8 @@ class ReportParams:
     method: str = "triad_lm"
     required_inputs: tuple[str, ...] = ("axis_coefficients", "acc_coefficients", "gyr_coefficients")
     lock_hash: str | None = None
+    instance: str = ""
+    key: str = ""
     versions: tuple[tuple[str, str], ...] = ()
     allan_min_samples: int = 512
     timeline_points: int = 400

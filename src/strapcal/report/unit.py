@@ -1000,6 +1000,8 @@ def render_unit_report(
         "date": dates[-1] if dates else "unknown (no session metadata)",
         "sessions": list(sessions.values()),
         "lock_hash": params.lock_hash,
+        "lock_entry": params.instance,
+        "lock_key": params.key,
         "versions": versions(params.versions),
         "method": params.method,
         "limits": [(k, v) for k, v in sorted(vars(params.limits).items())],

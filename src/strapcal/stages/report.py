@@ -9,6 +9,7 @@ why) instead of failing itself.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 
 import polars as pl
 
@@ -47,6 +48,7 @@ def unit_report(ctx: StageContext, params: ReportParams) -> Mapping[str, pl.Data
     """Render the unit's calibration certificate (self-contained, reproducible HTML)."""
     if ctx.unit is None:
         raise ConfigError("report.unit runs per unit: declare it with 'foreach: units'")
+    params = replace(params, instance=ctx.instance, key=ctx.key)
     return {"html": _render_unit(unit=ctx.unit, inputs=ctx.inputs, params=params)}
 
 
@@ -61,6 +63,7 @@ def unit_report(ctx: StageContext, params: ReportParams) -> Mapping[str, pl.Data
 )
 def fleet_report(ctx: StageContext, params: ReportParams) -> Mapping[str, pl.DataFrame | bytes]:
     """Render the fleet report: distributions, outliers, drift audit, links to certificates."""
+    params = replace(params, instance=ctx.instance, key=ctx.key)
     return {"html": _render_fleet(units=ctx.units, inputs=ctx.inputs, params=params)}
 
 
