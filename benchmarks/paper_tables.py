@@ -36,9 +36,11 @@ from strapcal.fit.triad import (
     gyr_gauge_equivalent,
 )
 from strapcal.models import ACC_PARAMS, G0, GYR_PARAMS
+from strapcal.schemas import ACC, GYR
 from strapcal.segment import SegmentParams, detect_segments
 from strapcal.sensors import get_sensor_model
 from strapcal.sim import SimOptions, draw_unit, equivalent_triad, get_preset, simulate_session
+from strapcal.stages._common import segment_means, usable_segments
 
 RESULTS = Path(__file__).resolve().parent / "results"
 OPTIONS = SimOptions(thermal=False)
@@ -61,16 +63,19 @@ def _segments(unit: Any, name: str, seed: int, params: SegmentParams) -> pl.Data
     return res.segments
 
 
-def _usable(seg: pl.DataFrame, kind: str) -> pl.DataFrame:
-    return seg.filter(
-        (pl.col("kind") == kind) & pl.col("rejected").is_null() & ~pl.col("saturated")
-    ).sort("t_start")
-
-
-def _means(seg: pl.DataFrame, group: str, neff: str) -> tuple[np.ndarray, np.ndarray]:
-    mean = seg.select([f"mean_{group}_{a}" for a in "xyz"]).to_numpy().astype(np.float64)
-    std = seg.select([f"std_{group}_{a}" for a in "xyz"]).to_numpy().astype(np.float64)
-    return mean, std / np.sqrt(np.maximum(seg[neff].to_numpy(), 1.0))[:, None]
+def _axis_table(axes: Any, truth_sf: Any, truth_b: Any) -> list[dict[str, Any]]:
+    return [
+        {
+            "axis": a.axis,
+            "S_f": a.S_f,
+            "se_S_f": a.se_S_f,
+            "truth_S_f": truth_sf[k],
+            "b": a.b,
+            "se_b": a.se_b,
+            "truth_b": truth_b[k],
+        }
+        for k, a in enumerate(axes)
+    ]
 
 
 def _row(name: str, truth: float, fit: TriadFit, other: TriadFit) -> dict[str, Any]:
@@ -90,36 +95,14 @@ def run(seed: int) -> dict[str, Any]:
     unit = draw_unit(get_preset("paper"), unit="paper-unit", seed=seed)
     out: dict[str, Any] = {"seed": seed, "unit": unit.unit}
     # Table 1: tilt sweep, per-axis accelerometer
-    tilt = _usable(_segments(unit, "paper_tilt_sweep", seed, SHORT), "static")
+    tilt = usable_segments(_segments(unit, "paper_tilt_sweep", seed, SHORT), "static")
     t1 = fit_axes(tilt, sensor="acc", g_local=G0, raw_unit=unit.acc_raw_unit, full_scale=2.0)
-    out["table1"] = [
-        {
-            "axis": a.axis,
-            "S_f": a.S_f,
-            "se_S_f": a.se_S_f,
-            "truth_S_f": unit.acc_sf[k],
-            "b": a.b,
-            "se_b": a.se_b,
-            "truth_b": unit.acc_braw[k],
-        }
-        for k, a in enumerate(t1.axes)
-    ]
+    out["table1"] = _axis_table(t1.axes, unit.acc_sf, unit.acc_braw)
     # Table 3: rate sweep, per-axis gyro
     rate = _segments(unit, "paper_rate_table", seed, SegmentParams())
     rate = rate.filter(pl.col("rejected").is_null() & pl.col("cmd_wx").is_not_null())
     t3 = fit_axes(rate, sensor="gyr", g_local=G0, raw_unit=unit.gyr_raw_unit, full_scale=150.0)
-    out["table3"] = [
-        {
-            "axis": a.axis,
-            "S_f": a.S_f,
-            "se_S_f": a.se_S_f,
-            "truth_S_f": unit.gyr_sf[k],
-            "b": a.b,
-            "se_b": a.se_b,
-            "truth_b": unit.gyr_braw[k],
-        }
-        for k, a in enumerate(t3.axes)
-    ]
+    out["table3"] = _axis_table(t3.axes, unit.gyr_sf, unit.gyr_braw)
     a_sf = np.array([a.S_f for a in t1.axes])
     a_b = np.array([a.b for a in t1.axes])
     g_sf = np.array([a.S_f for a in t3.axes])
@@ -128,11 +111,11 @@ def run(seed: int) -> dict[str, Any]:
         unit, acc_sf=tuple(a_sf), acc_braw=tuple(a_b), gyr_sf=tuple(g_sf), gyr_braw=tuple(g_b)
     )
     # Table 2: 18 positions with the Table 1 conversion (Eq. 10)
-    st = _usable(
+    st = usable_segments(
         _segments(unit, "eighteen_position", seed, SHORT),
         "static",
     )
-    raw, raw_se = _means(st, "acc", "n_eff_acc")
+    raw, raw_se = segment_means(st, ACC, "n_eff_acc")
     f_o = G0 * (raw - a_b) / a_sf
     sig = G0 * raw_se / np.abs(a_sf)
     lm = fit_acc_triad(f_o, sigma=sig, g_local=G0)
@@ -144,12 +127,12 @@ def run(seed: int) -> dict[str, Any]:
         "n_iter": lm.n_iter,
     }
     # Table 4: 18 rate directions with the Table 3 conversion (Eq. 17)
-    rt = _usable(_segments(unit, "eighteen_rate", seed, SegmentParams()), "rate")
-    graw, graw_se = _means(rt, "gyr", "n_eff_gyr")
+    rt = usable_segments(_segments(unit, "eighteen_rate", seed, SegmentParams()), "rate")
+    graw, graw_se = segment_means(rt, GYR, "n_eff_gyr")
     w_o = (graw - g_b) / g_sf
     wsig = graw_se / np.abs(g_sf)
     w_ref = rt.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
-    a_raw, a_se = _means(rt, "acc", "n_eff_acc")
+    a_raw, a_se = segment_means(rt, ACC, "n_eff_acc")
     grav, grav_se, grav_jac, grav_cov = gravity_from_acc(
         lm, G0 * (a_raw - a_b) / a_sf, G0 * a_se / np.abs(a_sf)
     )

@@ -49,6 +49,7 @@ from strapcal.models import (
     gyr_inverse,
     gyr_matrix,
 )
+from strapcal.schemas import ACC, GYR
 from strapcal.segment import SegmentParams, detect_segments
 from strapcal.sensors import get_sensor_model
 from strapcal.sim import (
@@ -59,6 +60,7 @@ from strapcal.sim import (
     get_preset,
     simulate_session,
 )
+from strapcal.stages._common import segment_means, usable_segments
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SEG_PARAMS = SegmentParams(window_s=0.2, margin_s=0.1, min_static_s=0.3)
@@ -98,12 +100,6 @@ def nominal_truth(unit: UnitTruth) -> tuple[np.ndarray, np.ndarray, Any]:
     return p, q, model
 
 
-def segment_means(seg: pl.DataFrame, group: str, neff: str) -> tuple[np.ndarray, np.ndarray]:
-    mean = seg.select([f"mean_{group}_{a}" for a in "xyz"]).to_numpy().astype(np.float64)
-    std = seg.select([f"std_{group}_{a}" for a in "xyz"]).to_numpy().astype(np.float64)
-    return mean, std / np.sqrt(np.maximum(seg[neff].to_numpy(), 1.0))[:, None]
-
-
 def detect(
     session: Any, protocol: Any, model: Any, unit: UnitTruth, kind: str, params: SegmentParams
 ) -> pl.DataFrame:
@@ -116,9 +112,16 @@ def detect(
         gyr_raw_unit=unit.gyr_raw_unit,
         params=params,
     )
-    return res.segments.filter(
-        (pl.col("kind") == kind) & pl.col("rejected").is_null() & ~pl.col("saturated")
-    ).sort("t_start")
+    return usable_segments(res.segments, kind)
+
+
+def noise_variances(unit: UnitTruth, sensor: str, counts: np.ndarray, fs: float) -> np.ndarray:
+    """Exact noise variance of the mean of each segment of ``counts`` samples (raw domain)."""
+    density = unit.acc_noise_density if sensor == "acc" else unit.gyr_noise_density
+    bandwidth = unit.acc_bandwidth_hz if sensor == "acc" else unit.gyr_bandwidth_hz
+    return np.array(
+        [mean_variance(int(n), density=density, bandwidth=bandwidth, fs=fs) for n in counts]
+    )
 
 
 def acc_crlb_cov(p: np.ndarray, f_o: np.ndarray, var: np.ndarray, g: float) -> np.ndarray:
@@ -178,7 +181,7 @@ def run(trials: int, seed: int, mode: str) -> dict[str, Any]:
                 unit, acc_proto, session=f"acc-{trial}", seed=seed, options=OPTIONS
             )
             seg = detect(s_acc, acc_proto, model, unit, "static", SEG_PARAMS)
-            raw, raw_se = segment_means(seg, "acc", "n_eff_acc")
+            raw, raw_se = segment_means(seg, ACC, "n_eff_acc")
             f_o = G0 * (raw - model.acc.offset) / model.acc.scale
             sig = G0 * raw_se / model.acc.scale
             n_acc = seg["n"].to_numpy()
@@ -186,43 +189,23 @@ def run(trials: int, seed: int, mode: str) -> dict[str, Any]:
                 unit, gyr_proto, session=f"gyr-{trial}", seed=seed, options=OPTIONS
             )
             gseg = detect(s_gyr, gyr_proto, model, unit, "rate", SegmentParams())
-            graw, graw_se = segment_means(gseg, "gyr", "n_eff_gyr")
+            graw, graw_se = segment_means(gseg, GYR, "n_eff_gyr")
             w_o = (graw - model.gyr.offset) / model.gyr.scale
             wsig = graw_se / model.gyr.scale
             w_ref = gseg.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
             n_gyr = gseg["n"].to_numpy()
-            a_raw, a_se = segment_means(gseg, "acc", "n_eff_acc")
+            a_raw, a_se = segment_means(gseg, ACC, "n_eff_acc")
             f_plateau = G0 * (a_raw - model.acc.offset) / model.acc.scale
             sig_plateau = G0 * a_se / model.acc.scale
         else:
             n_acc = np.full(18, int(0.6 * fs))
             n_gyr = np.full(18, int(1.6 * fs))
             f_true = acc_inverse(p_true, G0 * d18)
-            v_a = np.array(
-                [
-                    mean_variance(
-                        int(n),
-                        density=unit.acc_noise_density,
-                        bandwidth=unit.acc_bandwidth_hz,
-                        fs=fs,
-                    )
-                    for n in n_acc
-                ]
-            )
+            v_a = noise_variances(unit, "acc", n_acc, fs)
             f_o = f_true + rng.normal(size=f_true.shape) * np.sqrt(v_a)[:, None] / a_acc
             sig = np.sqrt(v_a)[:, None] / a_acc * np.sqrt(rng.chisquare(40, f_o.shape) / 40)
             w_ref = w18
-            v_g = np.array(
-                [
-                    mean_variance(
-                        int(n),
-                        density=unit.gyr_noise_density,
-                        bandwidth=unit.gyr_bandwidth_hz,
-                        fs=fs,
-                    )
-                    for n in n_gyr
-                ]
-            )
+            v_g = noise_variances(unit, "gyr", n_gyr, fs)
             w_o = (
                 gyr_inverse(q_true, w18)
                 + rng.normal(size=w18.shape) * np.sqrt(v_g)[:, None] / a_gyr
@@ -230,33 +213,11 @@ def run(trials: int, seed: int, mode: str) -> dict[str, Any]:
             wsig = np.sqrt(v_g)[:, None] / a_gyr * np.sqrt(rng.chisquare(60, w_o.shape) / 60)
         # exact variance of each segment mean, in the nominal-conversion domain
         var_a = (
-            np.array(
-                [
-                    mean_variance(
-                        int(n),
-                        density=unit.acc_noise_density,
-                        bandwidth=unit.acc_bandwidth_hz,
-                        fs=fs,
-                    )
-                    for n in n_acc
-                ]
-            )[:, None]
-            / a_acc**2
+            noise_variances(unit, "acc", n_acc, fs)[:, None] / a_acc**2
             + _quant_var(unit.acc_quant, model.acc.scale / G0) / n_acc[:, None]
         )
         var_g = (
-            np.array(
-                [
-                    mean_variance(
-                        int(n),
-                        density=unit.gyr_noise_density,
-                        bandwidth=unit.gyr_bandwidth_hz,
-                        fs=fs,
-                    )
-                    for n in n_gyr
-                ]
-            )[:, None]
-            / a_gyr**2
+            noise_variances(unit, "gyr", n_gyr, fs)[:, None] / a_gyr**2
             + _quant_var(unit.gyr_quant, model.gyr.scale) / n_gyr[:, None]
         )
         # the CRLB at the truth, with the true (noise-free) per-axis outputs of this trial's poses

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import polars as pl
 import pytest
 
@@ -17,6 +16,7 @@ from strapcal.models import ACC_PARAMS, G0, GYR_PARAMS
 from strapcal.segment import SegmentParams, detect_segments
 from strapcal.sensors import get_sensor_model
 from strapcal.sim import SimOptions, draw_unit, equivalent_triad, get_preset, simulate_session
+from strapcal.stages._common import converted_means
 
 SHORT = SegmentParams(window_s=0.2, margin_s=0.1, min_static_s=0.3)
 
@@ -41,12 +41,6 @@ def _segments(unit, name, params):
     return seg.filter(pl.col("rejected").is_null() & ~pl.col("saturated")).sort("t_start")
 
 
-def _means(seg, group, neff):
-    m = seg.select([f"mean_{group}_{a}" for a in "xyz"]).to_numpy()
-    s = seg.select([f"std_{group}_{a}" for a in "xyz"]).to_numpy()
-    return m, s / np.sqrt(seg[neff].to_numpy())[:, None]
-
-
 def test_eighteen_positions_and_rates_recover_the_simulated_unit(unit):
     model = get_sensor_model(unit.sensor_model)
     p_true, q_true = equivalent_triad(
@@ -58,30 +52,29 @@ def test_eighteen_positions_and_rates_recover_the_simulated_unit(unit):
     )
     seg = _segments(unit, "eighteen_position", SHORT).filter(pl.col("kind") == "static")
     assert seg.height == 18
-    raw, raw_se = _means(seg, "acc", "n_eff_acc")
-    f_o = G0 * (raw - model.acc.offset) / model.acc.scale
-    fit = fit_acc_triad(f_o, sigma=G0 * raw_se / model.acc.scale, g_local=G0)
+    # no axis fit: the nominal conversion of the unit's sensor model (Eq. 10 / 17)
+    row = {"session": "s", "sensor_model": unit.sensor_model}
+    acc = converted_means(seg, sensor="acc", session_row=row, axis=None)
+    assert acc.source == f"nominal {model.name}"
+    f_o = acc.value
+    fit = fit_acc_triad(f_o, sigma=acc.sigma, g_local=G0)
     z = [(fit.params[p] - p_true[i]) / fit.se[p] for i, p in enumerate(ACC_PARAMS)]
     assert max(abs(v) for v in z) < 4.5, z
-    one = fit_acc_triad(
-        f_o, sigma=G0 * raw_se / model.acc.scale, g_local=G0, method="paper_one_step"
-    )
+    one = fit_acc_triad(f_o, sigma=acc.sigma, g_local=G0, method="paper_one_step")
     assert max(abs(one.params[p] - p_true[i]) / fit.se[p] for i, p in enumerate(ACC_PARAMS)) > 20
 
     rt = _segments(unit, "eighteen_rate", SegmentParams()).filter(pl.col("kind") == "rate")
     assert rt.height == 18
-    graw, graw_se = _means(rt, "gyr", "n_eff_gyr")
-    w_o = (graw - model.gyr.offset) / model.gyr.scale
-    w_sig = graw_se / model.gyr.scale
+    gyr = converted_means(rt, sensor="gyr", session_row=row, axis=None)
+    w_o, w_sig = gyr.value, gyr.sigma
     w_ref = rt.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy()
     norm = fit_gyr_triad(w_o, sigma=w_sig, w_ref=w_ref, residual="norm")
     q_gauge = gyr_gauge_equivalent(q_true)
     for i, p in enumerate(GYR_PARAMS):
         if norm.observable[p]:
             assert abs(norm.params[p] - q_gauge[i]) < 4.5 * norm.se[p], p
-    a_raw, a_se = _means(rt, "acc", "n_eff_acc")
-    f_plateau = G0 * (a_raw - model.acc.offset) / model.acc.scale
-    grav, g_se, g_jac, g_cov = gravity_from_acc(fit, f_plateau, G0 * a_se / model.acc.scale)
+    plateau = converted_means(rt, sensor="acc", session_row=row, axis=None)
+    grav, g_se, g_jac, g_cov = gravity_from_acc(fit, plateau.value, plateau.sigma)
     vec = fit_gyr_triad(
         w_o,
         sigma=w_sig,

@@ -10,12 +10,20 @@ from strapcal.errors import ConfigError
 from strapcal.models import ACC_PARAMS, G0, GYR_PARAMS
 from strapcal.pipeline.registry import StageContext, get_stage
 from strapcal.schemas import COEFFICIENTS, check_frame
+from strapcal.sensors import get_sensor_model
+from strapcal.stages._common import (
+    converted_means,
+    example_sessions,
+    example_tables,
+    select_sessions,
+    session_conversion,
+    usable_segments,
+)
 from strapcal.stages.triad import (
     EXAMPLES,
     RESIDUALS,
     AccTriadParams,
     GyrTriadParams,
-    _example_tables,
     acc_triad,
     gyr_triad,
 )
@@ -57,7 +65,7 @@ def test_gyr_stage_norm_and_vector_with_acc_triad():
     # with the accelerometer triad (the example's rate plateaus see gravity along the spin axis)
     acc_ctx, acc_params = EXAMPLES["fit.acc_triad"]()
     acc_coeffs = acc_triad(acc_ctx, acc_params)["coefficients"]
-    segs, sessions = _example_tables("rate")
+    segs, sessions = example_tables("rate")
     ctx2 = StageContext(
         unit="imu-1",
         inputs={"segments": segs, "sessions": sessions, "acc_triad": acc_coeffs},
@@ -69,7 +77,7 @@ def test_gyr_stage_norm_and_vector_with_acc_triad():
 
 
 def test_axis_coefficients_convert_raw_duty_cycle():
-    segs, sessions = _example_tables("static")
+    segs, sessions = example_tables("static")
     s_f, b_raw = np.array([0.124, 0.126, 0.125]), np.array([0.49, 0.51, 0.50])
     raw = {}
     for k, a in enumerate("xyz"):
@@ -118,3 +126,85 @@ def test_params_are_validated():
     assert AccTriadParams(latitude_deg=45.0).gravity() == pytest.approx(9.80620, abs=1e-5)
     with pytest.raises(ConfigError, match="residual"):
         GyrTriadParams(residual="both")  # type: ignore[arg-type]
+
+
+def _axis_rows(session: str, s_f: list[float], b_raw: list[float]) -> pl.DataFrame:
+    return pl.DataFrame(
+        {
+            "unit": "imu-1",
+            "session": session,
+            "sensor": "acc",
+            "method": "axis_linear",
+            "parameter": [f"S_f_{a}" for a in "xyz"] + [f"b_raw_{a}" for a in "xyz"],
+            "value": s_f + b_raw,
+            "se": 0.0,
+            "uom": "duty_cycle",
+            "observable": True,
+            "temp_c": 25.0,
+        },
+        schema=COEFFICIENTS,
+    )
+
+
+def test_conversion_prefers_own_axis_rows_then_the_first_axis_session_then_nominal():
+    row = {"session": "s1", "sensor_model": "adxl202_adxrs150"}
+    tilt_b = _axis_rows("tilt_b", [0.2, 0.2, 0.2], [0.4, 0.4, 0.4])
+    tilt_a = _axis_rows("tilt_a", [0.1, 0.1, 0.1], [0.3, 0.3, 0.3])
+    own = _axis_rows("s1", [0.124, 0.126, 0.125], [0.49, 0.51, 0.5])
+    offset, scale, source = session_conversion("acc", row, pl.concat([tilt_b, own, tilt_a]))
+    assert source == "fit.axis (s1)"
+    np.testing.assert_array_equal(scale, [0.124, 0.126, 0.125])
+    np.testing.assert_array_equal(offset, [0.49, 0.51, 0.5])
+    offset, scale, source = session_conversion("acc", row, pl.concat([tilt_b, tilt_a]))
+    assert source == "fit.axis (tilt_a)"
+    np.testing.assert_array_equal(scale, [0.1, 0.1, 0.1])
+    # a zero scale or no acc rows at all: the session's nominal sensor conversion
+    zero = _axis_rows("s1", [0.0, 0.1, 0.1], [0.3, 0.3, 0.3])
+    nominal = get_sensor_model("adxl202_adxrs150")
+    for axis in (zero, None, tilt_a.with_columns(sensor=pl.lit("gyr"))):
+        offset, scale, source = session_conversion("acc", row, axis)
+        assert source == f"nominal {nominal.name}"
+        np.testing.assert_array_equal(scale, np.full(3, nominal.acc.scale))
+        np.testing.assert_array_equal(offset, np.full(3, nominal.acc.offset))
+
+
+def test_converted_means_and_their_standard_errors():
+    segs, sessions = example_tables("static")
+    row = sessions.to_dicts()[0]
+    acc = converted_means(
+        segs, sensor="acc", session_row=row, axis=_axis_rows("s1", [2.0] * 3, [1.0] * 3)
+    )
+    expected = segs.select([f"mean_acc_{a}" for a in "xyz"]).to_numpy()
+    np.testing.assert_allclose(acc.value, G0 * (expected - 1.0) / 2.0)  # Eq. (10)
+    # std 0.01 over n_eff 40, scaled by g0 / S_f
+    np.testing.assert_allclose(acc.sigma, G0 * 0.01 / np.sqrt(40.0) / 2.0)
+    gyr = converted_means(segs, sensor="gyr", session_row=row, axis=None)
+    assert gyr.source == "nominal si"
+    np.testing.assert_allclose(gyr.sigma, 0.05 / np.sqrt(40.0))
+
+
+def test_sessions_are_selected_by_id_or_protocol_and_unit():
+    sessions = example_sessions(
+        [
+            {"session": "b", "protocol": "eighteen_position"},
+            {"session": "a", "protocol": "eighteen_rate"},
+            {"unit": "imu-2", "session": "c", "protocol": "eighteen_position"},
+        ]
+    )
+    ids = [r["session"] for r in select_sessions(sessions, ["eighteen_position", "a"])]
+    assert ids == ["a", "b", "c"]
+    ids = [r["session"] for r in select_sessions(sessions, ["eighteen_position"], unit="imu-1")]
+    assert ids == ["b"]
+    with pytest.raises(ConfigError, match="fit.acc_triad: params.sessions"):
+        AccTriadParams(sessions="eighteen_position")  # type: ignore[arg-type]
+
+
+def test_usable_segments_drop_rejected_saturated_and_other_kinds():
+    segs, _ = example_tables("static")
+    segs = segs.with_columns(
+        rejected=pl.when(pl.col("segment_id") == 0).then(pl.lit("short")).otherwise(None),
+        saturated=pl.when(pl.col("segment_id") == 1).then(True).otherwise(None),
+        kind=pl.when(pl.col("segment_id") == 2).then(pl.lit("rate")).otherwise(pl.col("kind")),
+    )
+    kept = usable_segments(segs.reverse(), "static")
+    assert kept["segment_id"].to_list() == list(range(3, 18))

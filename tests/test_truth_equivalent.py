@@ -16,9 +16,9 @@ import polars as pl
 import pytest
 
 from strapcal import protocols
-from strapcal.datasets import source_hash
 from strapcal.errors import ConfigError, InputError
 from strapcal.fit.triad import GYR_GAUGE, gyr_gauge_equivalent
+from strapcal.ingest.session import session_row
 from strapcal.models import ACC_PARAMS, G0, GYR_PARAMS, acc_forward, gyr_forward
 from strapcal.pipeline.registry import StageContext, get_stage
 from strapcal.schemas import SESSIONS
@@ -39,8 +39,8 @@ from strapcal.sim.reexpress import (
     reexpress_acc,
     reexpress_gyr,
 )
-from strapcal.stages.triad import _conversion
-from strapcal.stages.truth import TruthForFitParams, conversion_used
+from strapcal.stages._common import session_conversion
+from strapcal.stages.truth import TruthForFitParams
 
 UNIT = "sim-0001"
 PROTOCOLS = ("paper_tilt_sweep", "paper_rate_table", "eighteen_position", "eighteen_rate")
@@ -77,23 +77,8 @@ def _noise_free_source(rate: float) -> dict[str, pl.DataFrame]:
         samples.append(sim.samples.select(*lead, pl.all()))
         steps.append(sim.segments.select(*lead, pl.all()))
         coefs.append(truth_coefficients(truth, unit=UNIT, session=name))
-        m = sim.meta
         sessions.append(
-            {
-                "unit": UNIT,
-                "session": name,
-                "date": m.date,
-                "sensor_model": m.sensor_model,
-                "acc_raw_unit": m.raw_units["acc"],
-                "gyr_raw_unit": m.raw_units["gyr"],
-                "sample_rate_hz": m.sample_rate_hz,
-                "protocol": m.protocol,
-                "protocol_yaml": protocols.dump(proto),
-                "temperature_setpoint_c": None,
-                "operator": m.operator,
-                "notes": m.notes,
-                "source_hash": source_hash(session_files(sim)),
-            }
+            session_row(sim.meta, protocol_yaml=protocols.dump(proto), files=session_files(sim))
         )
     return {
         "samples": pl.concat(samples).sort("session", "t", maintain_order=True),
@@ -310,13 +295,24 @@ def test_the_conversion_and_gauge_are_the_ones_the_fits_used(
 ) -> None:
     sessions = _run("sim.simulate", {}, sample_rate_hz=20.0, protocols=["eighteen_position"])
     row = sessions["sessions"].to_dicts()[0]
+    model = get_sensor_model(str(row["sensor_model"]))
     for sensor in ("acc", "gyr"):
-        for axis in (noisy["axis"], None):
-            mine = conversion_used(sensor, row, axis)  # type: ignore[arg-type]
-            theirs = _conversion(sensor, row, axis)  # type: ignore[arg-type]
-            np.testing.assert_array_equal(mine[0], theirs[0])
-            np.testing.assert_array_equal(mine[1], theirs[1])
-            assert mine[2] == theirs[2]
+        # no axis rows of its own: the first axis session's axis_linear line
+        lines = noisy["axis"].filter(
+            (pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear")
+        )
+        first = sorted(lines["session"].unique().to_list())[0]
+        vals = dict(lines.filter(pl.col("session") == first).select("parameter", "value").rows())
+        offset, scale, source = session_conversion(sensor, row, noisy["axis"])  # type: ignore[arg-type]
+        np.testing.assert_array_equal(scale, [vals[f"S_f_{a}"] for a in "xyz"])
+        np.testing.assert_array_equal(offset, [vals[f"b_raw_{a}"] for a in "xyz"])
+        assert source == f"fit.axis ({first})"
+        # without axis rows: the nominal conversion of the session's sensor model
+        conv = model.acc if sensor == "acc" else model.gyr
+        offset, scale, source = session_conversion(sensor, row, None)  # type: ignore[arg-type]
+        np.testing.assert_array_equal(offset, np.full(3, conv.offset))
+        np.testing.assert_array_equal(scale, np.full(3, conv.scale))
+        assert source == f"nominal {model.name}"
     triad = noisy["basis"].filter(pl.col("kind") == "triad").sort("sensor")
     assert triad["conversion"].to_list() == [
         "fit.axis (paper_tilt_sweep)",

@@ -635,29 +635,26 @@ def fit_acc_convex(
     sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,)).copy()
     if np.any(~np.isfinite(sig)) or np.any(sig <= 0):
         raise FitError("convex acc fit: sigma must be positive and finite")
-    loss, l1 = _variant_options(variant, ACC_PARAMS[0:3])
-    start = np.zeros(12) if p0 is None else np.asarray(p0, dtype=np.float64)
-    bnd = check_bounds(bounds or {}, names=ACC_PARAMS)
     # structural observability on snapped directions: misalignment-sized components -> 0
     u = f / np.linalg.norm(f, axis=1, keepdims=True)
     ideal = np.where(np.abs(u) < 0.05, 0.0, u) * float(g_local)
-    out = solve_scp(
-        ideal_jacobian=acc_norm_jacobian(start, ideal, g_local),
+    return _fit_variant(
+        sensor="acc",
+        names=ACC_PARAMS,
+        angles=ACC_PARAMS[0:3],
+        variant=variant,
+        p0=p0,
+        bounds=bounds,
         residual=lambda p: acc_norm_residual(p, f, g_local),  # Eq. (14)
         jacobian=lambda p: acc_norm_jacobian(p, f, g_local),
-        p0=start,
-        names=ACC_PARAMS,
+        ideal_jacobian=lambda start: acc_norm_jacobian(start, ideal, g_local),
         sigma=sig,
-        loss=loss,
         huber_delta=huber_delta,
         reject_sigma=reject_sigma,
-        bounds=bnd,
-        l1_names=l1,
         l1_weight=l1_weight,
         fixed=fixed,
         max_iter=max_iter,
     )
-    return ConvexFit(sensor="acc", method=variant, names=ACC_PARAMS, bounds=bnd, **out)
 
 
 def fit_gyr_convex(
@@ -685,21 +682,62 @@ def fit_gyr_convex(
     ref = np.asarray(w_ref, dtype=np.float64)
     n_rows = w.shape[0] if mode == "norm" else 3 * w.shape[0]
     sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n_rows,)).copy()
-    loss, l1 = _variant_options(variant, GYR_PARAMS[0:6])
-    start = np.zeros(12) if q0 is None else np.asarray(q0, dtype=np.float64)
-    bnd = check_bounds(bounds or {}, names=GYR_PARAMS)
     if mode == "norm":
         res = lambda q: gyr_norm_residual(q, w, ref)  # noqa: E731  Eq. (15)
         jac = lambda q: gyr_norm_jacobian(q, w, ref)  # noqa: E731
     else:
         res = lambda q: gyr_vector_residual(q, w, ref)  # noqa: E731
         jac = lambda q: gyr_vector_jacobian(q, w, ref)  # noqa: E731
-    out = solve_scp(
+    return _fit_variant(
+        sensor="gyr",
+        names=GYR_PARAMS,
+        angles=GYR_PARAMS[0:6],
+        variant=variant,
+        p0=q0,
+        bounds=bounds,
         residual=res,
         jacobian=jac,
-        p0=start,
-        names=GYR_PARAMS,
+        ideal_jacobian=None,
         sigma=sig,
+        huber_delta=huber_delta,
+        reject_sigma=reject_sigma,
+        l1_weight=l1_weight,
+        fixed=fixed,
+        max_iter=max_iter,
+    )
+
+
+def _fit_variant(
+    *,
+    sensor: Literal["acc", "gyr"],
+    names: tuple[str, ...],
+    angles: tuple[str, ...],
+    variant: Variant,
+    p0: ArrayLike | None,
+    bounds: Bounds | None,
+    residual: Callable[[Array], Array],
+    jacobian: Callable[[Array], Array],
+    ideal_jacobian: Callable[[Array], Array] | None,
+    sigma: Array,
+    huber_delta: float,
+    reject_sigma: float,
+    l1_weight: float,
+    fixed: tuple[str, ...],
+    max_iter: int,
+) -> ConvexFit:
+    """Shared core of :func:`fit_acc_convex` and :func:`fit_gyr_convex`: the variant's loss and
+    penalty (L1 on ``angles``), the start (zeros without ``p0``), checked bounds and
+    :func:`solve_scp`. ``ideal_jacobian(start)`` gives the structural-observability Jacobian."""
+    loss, l1 = _variant_options(variant, angles)
+    start = np.zeros(12) if p0 is None else np.asarray(p0, dtype=np.float64)
+    bnd = check_bounds(bounds or {}, names=names)
+    out = solve_scp(
+        ideal_jacobian=None if ideal_jacobian is None else ideal_jacobian(start),
+        residual=residual,
+        jacobian=jacobian,
+        p0=start,
+        names=names,
+        sigma=sigma,
         loss=loss,
         huber_delta=huber_delta,
         reject_sigma=reject_sigma,
@@ -709,4 +747,4 @@ def fit_gyr_convex(
         fixed=fixed,
         max_iter=max_iter,
     )
-    return ConvexFit(sensor="gyr", method=variant, names=GYR_PARAMS, bounds=bnd, **out)
+    return ConvexFit(sensor=sensor, method=variant, names=names, bounds=bnd, **out)

@@ -29,6 +29,7 @@ gravity as seen by the accelerometer) observes all six angles.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -688,25 +689,28 @@ def fit_gyr_triad(
     if dirs.shape[0] == 0:
         raise FitError("every rate plateau commands zero rate; add plateaus with rotation")
     _check_geometry(dirs, n_free=n_free, what="rate axes")
+    solve = functools.partial(
+        _solve,
+        sensor="gyr",
+        names=GYR_PARAMS,
+        priority=GYR_FIX_PRIORITY,
+        method=method,
+        p0=p0,
+        fixed=held,
+        unobservable=unobservable,
+        notes=notes,
+    )
     if kind == "norm":
         sigma_r = norm_sigma(w, s)
         ideal = res.gyr_norm_jacobian(np.zeros(12), ref, ref_norm)
-        return _solve(
-            sensor="gyr",
+        return solve(
             kind="norm",
-            names=GYR_PARAMS,
             resid=lambda q: res.gyr_norm_residual(q, w, ref_norm),
             jac=lambda q: res.gyr_norm_jacobian(q, w, ref_norm),
             sigma_r=sigma_r,
             ideal_jac=ideal,
-            priority=GYR_FIX_PRIORITY,
             gauge=gauge,
-            method=method,
-            p0=p0,
-            fixed=held,
-            unobservable=unobservable,
             n_rows=w.shape[0],
-            notes=notes,
         )
     sigma_v = np.sqrt(s**2 + dir_var).reshape(-1)
     ideal = res.gyr_vector_jacobian(np.zeros(12), ref, ref)
@@ -725,22 +729,14 @@ def fit_gyr_triad(
         sgn = np.sign(np.sum(gh * ref, axis=1)) * ref_norm / gv_n
         d_ref = sgn[:, None, None] * np.einsum("nij,njk->nik", proj, gj)
         external = (-d_ref.reshape(3 * n, -1), ce)
-    return _solve(
-        sensor="gyr",
+    return solve(
         kind="vector",
-        names=GYR_PARAMS,
         resid=lambda q: res.gyr_vector_residual(q, w, ref),
         jac=lambda q: res.gyr_vector_jacobian(q, w, ref),
         sigma_r=sigma_v,
         ideal_jac=ideal,
-        priority=GYR_FIX_PRIORITY,
         gauge=(),
-        method=method,
-        p0=p0,
-        fixed=held,
-        unobservable=unobservable,
         n_rows=sigma_v.size,
-        notes=notes,
         external=external,
     )
 

@@ -57,6 +57,17 @@ def _params12(p: ArrayLike, name: str) -> Array:
     return a
 
 
+def _conversions(
+    sf_true: ArrayLike, braw_true: ArrayLike, sf: ArrayLike, braw: ArrayLike
+) -> tuple[Array, Array, Array, Array]:
+    """The true and the used per-axis conversions as 3-vectors, checked for a zero scale."""
+    s0, b0 = _vec3(sf_true, "sf_true"), _vec3(braw_true, "braw_true")
+    s1, b1 = _vec3(sf, "sf"), _vec3(braw, "braw")
+    if np.any(s0 == 0) or np.any(s1 == 0):
+        raise InputError(f"a per-axis scale S_f is zero (true {s0.tolist()}, used {s1.tolist()})")
+    return s0, b0, s1, b1
+
+
 def reexpress_acc(
     p: ArrayLike,
     *,
@@ -96,10 +107,7 @@ def reexpress_acc(
     1.1
     """
     pp = _params12(p, "acc params")
-    s0, b0 = _vec3(sf_true, "sf_true"), _vec3(braw_true, "braw_true")
-    s1, b1 = _vec3(sf, "sf"), _vec3(braw, "braw")
-    if np.any(s0 == 0) or np.any(s1 == 0):
-        raise InputError(f"a per-axis scale S_f is zero (true {s0.tolist()}, used {s1.tolist()})")
+    s0, b0, s1, b1 = _conversions(sf_true, braw_true, sf, braw)
     a = s1 / s0
     c = G0 * (b1 - b0) / s0  # Eq. (10) of both conversions
     b_a, ds, snl = pp[3:6], pp[6:9], pp[9:12]
@@ -132,10 +140,7 @@ def reexpress_gyr(
     1.0
     """
     qq = _params12(q, "gyr params")
-    s0, b0 = _vec3(sf_true, "sf_true"), _vec3(braw_true, "braw_true")
-    s1, b1 = _vec3(sf, "sf"), _vec3(braw, "braw")
-    if np.any(s0 == 0) or np.any(s1 == 0):
-        raise InputError(f"a per-axis scale S_f is zero (true {s0.tolist()}, used {s1.tolist()})")
+    s0, b0, s1, b1 = _conversions(sf_true, braw_true, sf, braw)
     a = s1 / s0
     c = (b1 - b0) / s0  # Eq. (17) of both conversions
     out = qq.copy()

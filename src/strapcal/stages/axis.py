@@ -24,8 +24,9 @@ from strapcal.errors import ConfigError
 from strapcal.fit.axis import COEFFICIENT_COLUMNS, POINTS, fit_axes
 from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext, Table, stage
-from strapcal.schemas import COEFFICIENTS, SESSIONS
+from strapcal.schemas import COEFFICIENTS
 from strapcal.sensors import SENSOR_MODELS
+from strapcal.stages._common import concat_or_empty, example_sessions
 
 __all__ = ["EXAMPLES", "AxisFitParams", "fit_axis"]
 
@@ -66,7 +67,7 @@ class AxisFitParams:
     params=AxisFitParams,
     inputs=("segments", "sessions"),
     outputs={"coefficients": Table(COEFFICIENTS), "points": Table(POINTS)},
-    modules=("strapcal.fit.axis", "strapcal.sensors"),
+    modules=("strapcal.fit.axis", "strapcal.sensors", "strapcal.stages._common"),
 )
 def fit_axis(ctx: StageContext, params: AxisFitParams) -> dict[str, pl.DataFrame]:
     """Per-axis straight-line fits raw = S_f * input + b of the tilt and rate sweep sessions."""
@@ -101,8 +102,8 @@ def fit_axis(ctx: StageContext, params: AxisFitParams) -> dict[str, pl.DataFrame
             coefs.append(res.coefficients)
             points.append(res.points)
     return {
-        "coefficients": pl.concat(coefs) if coefs else pl.DataFrame(schema=COEFFICIENT_COLUMNS),
-        "points": pl.concat(points) if points else pl.DataFrame(schema=POINTS),
+        "coefficients": concat_or_empty(coefs, COEFFICIENT_COLUMNS),
+        "points": concat_or_empty(points, POINTS),
     }
 
 
@@ -141,23 +142,16 @@ def _example() -> tuple[StageContext, Any]:
             row[f"std_gyr_{a}"] = 0.001
         rows.append(row)
     segments = pl.DataFrame(rows, schema=SEGMENT_COLUMNS)
-    sessions = pl.DataFrame(
-        {
-            "unit": ["imu-1"],
-            "session": ["tilt"],
-            "date": ["2026-12-12"],
-            "sensor_model": ["adxl202_adxrs150"],
-            "acc_raw_unit": ["duty_cycle"],
-            "gyr_raw_unit": ["V"],
-            "sample_rate_hz": [100.0],
-            "protocol": ["paper_tilt_sweep"],
-            "protocol_yaml": [None],
-            "temperature_setpoint_c": [None],
-            "operator": [None],
-            "notes": [None],
-            "source_hash": ["0" * 64],
-        },
-        schema=SESSIONS,
+    sessions = example_sessions(
+        [
+            {
+                "session": "tilt",
+                "sensor_model": "adxl202_adxrs150",
+                "acc_raw_unit": "duty_cycle",
+                "gyr_raw_unit": "V",
+                "protocol": "paper_tilt_sweep",
+            }
+        ]
     )
     ctx = StageContext(
         unit="imu-1",

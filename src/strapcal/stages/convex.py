@@ -28,8 +28,16 @@ from strapcal.errors import ConfigError, FitError
 from strapcal.fit.convex import CONSTRAINTS
 from strapcal.models import ACC_PARAMS, G0
 from strapcal.pipeline.registry import StageContext, Table, stage
-from strapcal.schemas import ACC, COEFFICIENTS
-from strapcal.stages.triad import _conversion, _means, _select_sessions, _usable
+from strapcal.schemas import COEFFICIENTS
+from strapcal.stages._common import (
+    concat_or_empty,
+    converted_means,
+    example_tables,
+    mean_temp,
+    optional_table,
+    select_sessions,
+    usable_segments,
+)
 
 __all__ = ["EXAMPLES", "AccConvexParams", "acc_convex"]
 
@@ -108,6 +116,7 @@ class AccConvexParams:
         "strapcal.fit.residuals",
         "strapcal.fit.triad",
         "strapcal.models",
+        "strapcal.stages._common",
     ),
 )
 def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataFrame]:
@@ -118,29 +127,25 @@ def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataF
 
     unit = ctx.unit or ""
     segments = ctx.table("segments")
-    axis = ctx.inputs.get("axis")
-    axis_t = axis if isinstance(axis, pl.DataFrame) else None
+    axis_t = optional_table(ctx, "axis")
     bounds = params.resolved_bounds()
     coeffs: list[pl.DataFrame] = []
     cons: list[pl.DataFrame] = []
-    for row in _select_sessions(ctx.table("sessions"), params.sessions, unit):
+    for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
         session = row["session"]
-        seg = _usable(segments.filter(pl.col("session") == session), "static")
+        seg = usable_segments(segments.filter(pl.col("session") == session), "static")
         if seg.height == 0:
             raise FitError(f"fit.acc_convex: session {session!r} has no accepted static segment")
-        offset, scale, _ = _conversion("acc", row, axis_t)
-        raw, raw_se = _means(seg, ACC, "n_eff_acc")
-        f_o = G0 * (raw - offset) / scale  # Eq. (10)
-        sigma3 = G0 * raw_se / np.abs(scale)
+        acc = converted_means(seg, sensor="acc", session_row=row, axis=axis_t)
+        f_o, sigma3 = acc.value, acc.sigma  # Eq. (10)
         u = f_o / np.linalg.norm(f_o, axis=1, keepdims=True)
         sig_n = np.sqrt(np.sum((u * sigma3) ** 2, axis=1))  # se of each norm
-        temp = seg["temp_c"].drop_nulls().mean() if seg["temp_c"].drop_nulls().len() else None
-        temp_c: Any = float(temp) if temp is not None else None  # type: ignore[arg-type]
+        temp_c = mean_temp(seg)
         fixed: tuple[str, ...] = ()
         for method in params.methods:
             if method == "ellipsoid_init":
-                ell = fit_ellipsoid(x=raw, radius=params.g_local)
-                start = ell.start(offset=offset, scale=scale)
+                ell = fit_ellipsoid(x=acc.raw, radius=params.g_local)
+                start = ell.start(offset=acc.offset, scale=acc.scale)
                 fit = fit_acc_triad(f_o, sigma=sigma3, g_local=params.g_local, p0=start.p0)
                 coeffs.append(
                     fit.to_coefficients(unit=unit, session=session, temp_c=temp_c).with_columns(
@@ -161,15 +166,13 @@ def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataF
             coeffs.append(cfit.to_coefficients(unit=unit, session=session, temp_c=temp_c))
             cons.append(cfit.constraints_frame(unit=unit, session=session))
     return {
-        "coefficients": pl.concat(coeffs) if coeffs else pl.DataFrame(schema=COEFFICIENTS),
-        "constraints": pl.concat(cons) if cons else pl.DataFrame(schema=CONSTRAINTS),
+        "coefficients": concat_or_empty(coeffs, COEFFICIENTS),
+        "constraints": concat_or_empty(cons, CONSTRAINTS),
     }
 
 
 def _example() -> tuple[StageContext, Any]:
-    from strapcal.stages.triad import _example_tables
-
-    segs, sessions = _example_tables("static")
+    segs, sessions = example_tables("static")
     ctx = StageContext(unit="imu-1", inputs={"segments": segs, "sessions": sessions})
     return ctx, AccConvexParams()
 

@@ -26,6 +26,7 @@ from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import ACC, COEFFICIENTS, GYR
 from strapcal.sensors import get_sensor_model
+from strapcal.stages._common import concat_or_empty, select_sessions, session_conversion
 
 __all__ = ["EXAMPLES", "FerrarisParams", "HandheldParams", "ferraris", "handheld"]
 
@@ -78,32 +79,22 @@ class HandheldParams:
         object.__setattr__(self, "sessions", tuple(self.sessions))
 
 
-def _sessions(ctx: StageContext, names: tuple[str, ...]) -> list[dict[str, Any]]:
-    s = ctx.table("sessions")
-    rows = s.filter(pl.col("session").is_in(list(names)) | pl.col("protocol").is_in(list(names)))
-    if ctx.unit:
-        rows = rows.filter(pl.col("unit") == ctx.unit)
-    return rows.sort("session").to_dicts()
-
-
 def _converted(
     samples: pl.DataFrame, row: dict[str, Any]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Time, ``F_o``, ``w_o`` (nominal conversion of the session's sensor model) and the samples
+    with a gyro reading on a rail."""
     model = get_sensor_model(str(row["sensor_model"]))
     ss = samples.filter(pl.col("session") == row["session"]).sort("t")
     t = ss["t"].to_numpy().astype(np.float64)
     xa = ss.select(ACC).to_numpy().astype(np.float64)
     xg = ss.select(GYR).to_numpy().astype(np.float64)
-    f_o = G0 * (xa - model.acc.offset) / model.acc.scale  # Eq. (10)
-    w_o = (xg - model.gyr.offset) / model.gyr.scale  # Eq. (17)
+    a_off, a_scale, _ = session_conversion("acc", row, None)
+    g_off, g_scale, _ = session_conversion("gyr", row, None)
+    f_o = G0 * (xa - a_off) / a_scale  # Eq. (10)
+    w_o = (xg - g_off) / g_scale  # Eq. (17)
     sat = np.any((xg <= model.gyr.rail_low) | (xg >= model.gyr.rail_high), axis=1)
-    conv = {
-        "acc_offset": np.full(3, model.acc.offset),
-        "acc_scale": np.full(3, model.acc.scale),
-        "gyr_offset": np.full(3, model.gyr.offset),
-        "gyr_scale": np.full(3, model.gyr.scale),
-    }
-    return t, f_o, w_o, sat, conv
+    return t, f_o, w_o, sat
 
 
 def _accepted(segments: pl.DataFrame, session: str) -> pl.DataFrame:
@@ -122,6 +113,7 @@ def _accepted(segments: pl.DataFrame, session: str) -> pl.DataFrame:
         "strapcal.fit.ellipsoid",
         "strapcal.models",
         "strapcal.sensors",
+        "strapcal.stages._common",
     ),
 )
 def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFrame]:
@@ -130,7 +122,7 @@ def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFram
     from strapcal.protocols import parse
 
     out: list[pl.DataFrame] = []
-    for row in _sessions(ctx, params.sessions):
+    for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         proto = parse(str(row["protocol_yaml"]), source=f"sessions[{row['session']}].protocol_yaml")
         seg = _accepted(ctx.table("segments"), row["session"])
         sections: dict[str, tuple[int, int]] = {}
@@ -149,7 +141,7 @@ def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFram
                 f"fit.ferraris: session {row['session']!r} has no accepted segment for step "
                 f"{missing[0]!r}; check the recording or segment.detect params"
             )
-        _t, f_o, w_o, _sat, _conv = _converted(ctx.table("samples"), row)
+        _t, f_o, w_o, _sat = _converted(ctx.table("samples"), row)
         fit = fit_ferraris(
             acc=f_o,
             gyr=w_o,
@@ -160,7 +152,7 @@ def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFram
             angle_tol=params.angle_tol,
         )
         out.append(fit.to_coefficients(unit=ctx.unit or row["unit"], session=row["session"]))
-    return {"coefficients": pl.concat(out) if out else pl.DataFrame(schema=COEFFICIENTS)}
+    return {"coefficients": concat_or_empty(out, COEFFICIENTS)}
 
 
 @stage(
@@ -174,6 +166,7 @@ def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFram
         "strapcal.fit.triad",
         "strapcal.models",
         "strapcal.sensors",
+        "strapcal.stages._common",
     ),
 )
 def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFrame]:
@@ -181,9 +174,9 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
     from strapcal.fit.handheld import fit_handheld
 
     out: list[pl.DataFrame] = []
-    for row in _sessions(ctx, params.sessions):
+    for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         seg = _accepted(ctx.table("segments"), row["session"]).filter(pl.col("kind") == "static")
-        t, f_o, w_o, sat, _conv = _converted(ctx.table("samples"), row)
+        t, f_o, w_o, sat = _converted(ctx.table("samples"), row)
         static = seg.select(["i_start", "i_end"]).to_numpy().astype(np.int64)
         fixed = {f"S_nl_{a}": 0.0 for a in "xyz"} if params.fix_nonlinearity else None
         fit = fit_handheld(
@@ -191,7 +184,7 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
             acc_fixed=fixed,
         )  # fmt: skip
         out.append(fit.to_coefficients(unit=ctx.unit or row["unit"], session=row["session"]))
-    return {"coefficients": pl.concat(out) if out else pl.DataFrame(schema=COEFFICIENTS)}
+    return {"coefficients": concat_or_empty(out, COEFFICIENTS)}
 
 
 def _sim_inputs(protocol_name: str) -> dict[str, pl.DataFrame]:

@@ -23,9 +23,10 @@ import polars as pl
 from strapcal.errors import InputError
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.protocols.model import Protocol
-from strapcal.schemas import SAMPLES, SEGMENTS, SESSIONS
+from strapcal.schemas import SAMPLES, SEGMENTS
 from strapcal.segment import SEGMENT_COLUMNS, SegmentParams, detect_segments
 from strapcal.sensors import SENSOR_MODELS
+from strapcal.stages._common import example_sessions
 
 __all__ = ["EXAMPLES", "segment_detect"]
 
@@ -132,23 +133,8 @@ def _example_inputs(*, seed: int = 7, rate: float = 100.0) -> tuple[pl.DataFrame
         "- {kind: static, duration_s: 3, gravity: +x}\n"
         "- {kind: static, duration_s: 3, gravity: -z}\n"
     )
-    sessions = pl.DataFrame(
-        {
-            "unit": ["imu-1"],
-            "session": ["s1"],
-            "date": ["2026-12-12"],
-            "sensor_model": ["si"],
-            "acc_raw_unit": ["m/s^2"],
-            "gyr_raw_unit": ["deg/s"],
-            "sample_rate_hz": [rate],
-            "protocol": ["three_pose"],
-            "protocol_yaml": [yaml_text],
-            "temperature_setpoint_c": [None],
-            "operator": [None],
-            "notes": [None],
-            "source_hash": ["0" * 64],
-        },
-        schema=SESSIONS,
+    sessions = example_sessions(
+        [{"sample_rate_hz": rate, "protocol": "three_pose", "protocol_yaml": yaml_text}]
     )
     return samples, sessions
 

@@ -26,8 +26,8 @@ from typing import Any
 import polars as pl
 
 from strapcal import protocols
-from strapcal.datasets import source_hash
 from strapcal.errors import ConfigError
+from strapcal.ingest.session import session_row
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS, SAMPLES, SESSIONS
 from strapcal.sim import (
@@ -146,6 +146,7 @@ TRUTH_SEGMENTS: dict[str, pl.DataType] = {
         "strapcal.sensors",
         "strapcal.protocols.loader",
         "strapcal.pipeline.store",
+        "strapcal.ingest.session",
     ),
 )
 def simulate(ctx: StageContext, params: SimulateParams) -> dict[str, pl.DataFrame]:
@@ -175,23 +176,11 @@ def simulate(ctx: StageContext, params: SimulateParams) -> dict[str, pl.DataFram
             samples.append(sim.samples.select(*lead, pl.all()))
             segments.append(sim.segments.select(*lead, pl.all()))
             coefs.append(truth_coefficients(truth, unit=unit, session=sid))
-            meta = sim.meta
             sessions.append(
-                {
-                    "unit": unit,
-                    "session": sid,
-                    "date": meta.date,
-                    "sensor_model": meta.sensor_model,
-                    "acc_raw_unit": meta.raw_units["acc"],
-                    "gyr_raw_unit": meta.raw_units["gyr"],
-                    "sample_rate_hz": meta.sample_rate_hz,
-                    "protocol": meta.protocol,
-                    "protocol_yaml": protocols.dump(protocol),
-                    "temperature_setpoint_c": meta.temperature_setpoint_c,
-                    "operator": meta.operator,
-                    "notes": meta.notes,
-                    "source_hash": source_hash(session_files(sim)),
-                }
+                session_row(
+                    sim.meta, protocol_yaml=protocols.dump(protocol), files=session_files(sim)
+                )
+                | {"unit": unit, "session": sid}
             )
     return {
         "samples": pl.concat(samples).sort("session", "t", maintain_order=True),

@@ -31,8 +31,17 @@ from strapcal.fit.triad import TriadFit, fit_acc_triad, fit_gyr_triad
 from strapcal.fit.uncertainty import norm_sigma
 from strapcal.models import ACC_PARAMS, G0, acc_forward
 from strapcal.pipeline.registry import StageContext, Table, stage
-from strapcal.schemas import ACC, AXES, COEFFICIENTS, GYR, SEGMENTS, SESSIONS
-from strapcal.sensors import get_sensor_model
+from strapcal.schemas import COEFFICIENTS
+from strapcal.stages._common import (
+    concat_or_empty,
+    converted_means,
+    example_tables,
+    mean_temp,
+    optional_table,
+    select_sessions,
+    session_names,
+    usable_segments,
+)
 
 __all__ = [
     "EXAMPLES",
@@ -57,21 +66,22 @@ RESIDUALS: dict[str, pl.DataType] = {
 }
 
 _METHODS = ("triad_lm", "paper_one_step")
+#: The modules both triad stages compute with (their source enters the cache keys).
+_MODULES = (
+    "strapcal.fit.triad",
+    "strapcal.fit.residuals",
+    "strapcal.fit.observability",
+    "strapcal.fit.uncertainty",
+    "strapcal.models",
+    "strapcal.sensors",
+    "strapcal.stages._common",
+)
 
 
 def _check_methods(methods: Any, name: str) -> tuple[str, ...]:
     if isinstance(methods, str) or not all(m in _METHODS for m in methods) or not methods:
         raise ConfigError(f"{name}: params.methods must be a list from {_METHODS}, got {methods!r}")
     return tuple(methods)
-
-
-def _check_names(values: Any, name: str) -> tuple[str, ...]:
-    if isinstance(values, str) or not all(isinstance(v, str) for v in values):
-        raise ConfigError(
-            f"{name}: params.sessions must be a list of session ids or protocol names, "
-            f"got {values!r}"
-        )
-    return tuple(values)
 
 
 @dataclass(frozen=True)
@@ -97,7 +107,7 @@ class AccTriadParams:
     methods: tuple[str, ...] = _METHODS
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sessions", _check_names(self.sessions, "fit.acc_triad"))
+        object.__setattr__(self, "sessions", session_names(self.sessions, stage="fit.acc_triad"))
         object.__setattr__(self, "methods", _check_methods(self.methods, "fit.acc_triad"))
         if self.g_local is not None and not (9.7 < float(self.g_local) < 9.9):
             raise ConfigError(
@@ -138,65 +148,12 @@ class GyrTriadParams:
     residual: Literal["auto", "norm", "vector"] = "auto"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sessions", _check_names(self.sessions, "fit.gyr_triad"))
+        object.__setattr__(self, "sessions", session_names(self.sessions, stage="fit.gyr_triad"))
         object.__setattr__(self, "methods", _check_methods(self.methods, "fit.gyr_triad"))
         if self.residual not in ("auto", "norm", "vector"):
             raise ConfigError(
                 f"fit.gyr_triad: params.residual must be auto, norm or vector, got {self.residual!r}"
             )
-
-
-# --------------------------------------------------------------------------- conversion
-
-
-def _conversion(
-    sensor: Literal["acc", "gyr"], session_row: dict[str, Any], axis: pl.DataFrame | None
-) -> tuple[np.ndarray, np.ndarray, str]:
-    """Per-axis ``(offset, scale)`` in raw units (scale per g or per deg/s) and its source."""
-    if axis is not None and axis.height:
-        rows = axis.filter((pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear"))
-        same = rows.filter(pl.col("session") == session_row["session"])
-        rows = same if same.height else rows
-        if rows.height:
-            first = rows["session"].sort()[0]
-            rows = rows.filter(pl.col("session") == first)
-            vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
-            try:
-                scale = np.array([vals[f"S_f_{a}"] for a in AXES], dtype=np.float64)
-                offset = np.array([vals[f"b_raw_{a}"] for a in AXES], dtype=np.float64)
-            except KeyError:
-                scale = offset = np.array([])
-            if scale.size == 3 and np.all(np.isfinite(scale)) and np.all(scale != 0):
-                return offset, scale, f"fit.axis ({first})"
-    model = get_sensor_model(str(session_row["sensor_model"]))
-    conv = model.acc if sensor == "acc" else model.gyr
-    return np.full(3, conv.offset), np.full(3, conv.scale), f"nominal {model.name}"
-
-
-def _means(seg: pl.DataFrame, cols: tuple[str, ...], neff: str) -> tuple[np.ndarray, np.ndarray]:
-    mean = seg.select([f"mean_{c}" for c in cols]).to_numpy().astype(np.float64)
-    std = seg.select([f"std_{c}" for c in cols]).to_numpy().astype(np.float64)
-    n_eff = np.maximum(seg[neff].fill_null(1.0).to_numpy().astype(np.float64), 1.0)
-    return mean, std / np.sqrt(n_eff)[:, None]
-
-
-def _usable(seg: pl.DataFrame, kind: str) -> pl.DataFrame:
-    return seg.filter(
-        (pl.col("kind") == kind)
-        & pl.col("rejected").is_null()
-        & ~pl.col("saturated").fill_null(False)
-    ).sort("t_start")
-
-
-def _select_sessions(
-    sessions: pl.DataFrame, names: tuple[str, ...], unit: str
-) -> list[dict[str, Any]]:
-    rows = sessions.filter(
-        pl.col("session").is_in(list(names)) | pl.col("protocol").is_in(list(names))
-    )
-    if unit:
-        rows = rows.filter(pl.col("unit") == unit)
-    return rows.sort("session").to_dicts()
 
 
 def _residual_rows(
@@ -224,22 +181,11 @@ def _residual_rows(
     )
 
 
-def _empty() -> dict[str, pl.DataFrame]:
-    return {
-        "coefficients": pl.DataFrame(schema=COEFFICIENTS),
-        "residuals": pl.DataFrame(schema=RESIDUALS),
-    }
-
-
 def _finish(coeffs: list[pl.DataFrame], resid: list[pl.DataFrame]) -> dict[str, pl.DataFrame]:
-    if not coeffs:
-        return _empty()
-    return {"coefficients": pl.concat(coeffs), "residuals": pl.concat(resid)}
-
-
-def _mean_temp(seg: pl.DataFrame) -> float | None:
-    t = seg["temp_c"].drop_nulls()
-    return float(t.mean()) if t.len() else None  # type: ignore[arg-type]
+    return {
+        "coefficients": concat_or_empty(coeffs, COEFFICIENTS),
+        "residuals": concat_or_empty(resid, RESIDUALS),
+    }
 
 
 # --------------------------------------------------------------------------- stages
@@ -251,38 +197,27 @@ def _mean_temp(seg: pl.DataFrame) -> float | None:
     inputs=("segments", "sessions"),
     optional_inputs=("axis",),
     outputs={"coefficients": Table(COEFFICIENTS), "residuals": Table(RESIDUALS)},
-    modules=(
-        "strapcal.fit.triad",
-        "strapcal.fit.residuals",
-        "strapcal.fit.observability",
-        "strapcal.fit.uncertainty",
-        "strapcal.fit.gravity",
-        "strapcal.models",
-        "strapcal.sensors",
-    ),
+    modules=(*_MODULES, "strapcal.fit.gravity"),
 )
 def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFrame]:
     """Accelerometer triad fit (Eq. 14, Table 2) of each selected static-pose session."""
     unit = ctx.unit or ""
     segments = ctx.table("segments")
-    axis = ctx.inputs.get("axis")
-    axis_t = axis if isinstance(axis, pl.DataFrame) else None
+    axis_t = optional_table(ctx, "axis")
     g = params.gravity()
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
-    for row in _select_sessions(ctx.table("sessions"), params.sessions, unit):
-        seg = _usable(segments.filter(pl.col("session") == row["session"]), "static")
+    for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
+        seg = usable_segments(segments.filter(pl.col("session") == row["session"]), "static")
         if seg.height == 0:
             raise FitError(
                 f"fit.acc_triad: session {row['session']!r} has no accepted static segment"
             )
-        offset, scale, _ = _conversion("acc", row, axis_t)
-        raw, raw_se = _means(seg, ACC, "n_eff_acc")
-        f_o = G0 * (raw - offset) / scale  # Eq. (10)
-        sigma = G0 * raw_se / np.abs(scale)
+        acc = converted_means(seg, sensor="acc", session_row=row, axis=axis_t)
+        f_o, sigma = acc.value, acc.sigma  # Eq. (10)
         g_dir = seg.select(["cmd_gx", "cmd_gy", "cmd_gz"]).to_numpy().astype(np.float64)
         g_dir_arg = g_dir if np.all(np.isfinite(g_dir)) else None
-        temp = _mean_temp(seg)
+        temp = mean_temp(seg)
         for method in params.methods:
             fit = fit_acc_triad(f_o, sigma=sigma, g_local=g, method=method, g_dir=g_dir_arg)  # type: ignore[arg-type]
             coeffs.append(fit.to_coefficients(unit=unit, session=row["session"], temp_c=temp))
@@ -324,35 +259,24 @@ def _acc_params_for(
     inputs=("segments", "sessions"),
     optional_inputs=("axis", "acc_triad"),
     outputs={"coefficients": Table(COEFFICIENTS), "residuals": Table(RESIDUALS)},
-    modules=(
-        "strapcal.fit.triad",
-        "strapcal.fit.residuals",
-        "strapcal.fit.observability",
-        "strapcal.fit.uncertainty",
-        "strapcal.models",
-        "strapcal.sensors",
-    ),
+    modules=_MODULES,
 )
 def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFrame]:
     """Gyro triad fit (Eq. 15, Table 4) of each selected rate-table session."""
     unit = ctx.unit or ""
     segments = ctx.table("segments")
-    axis = ctx.inputs.get("axis")
-    axis_t = axis if isinstance(axis, pl.DataFrame) else None
-    acc_in = ctx.inputs.get("acc_triad")
-    acc_t = acc_in if isinstance(acc_in, pl.DataFrame) else None
+    axis_t = optional_table(ctx, "axis")
+    acc_t = optional_table(ctx, "acc_triad")
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
-    for row in _select_sessions(ctx.table("sessions"), params.sessions, unit):
-        seg = _usable(segments.filter(pl.col("session") == row["session"]), "rate")
+    for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
+        seg = usable_segments(segments.filter(pl.col("session") == row["session"]), "rate")
         if seg.height == 0:
             raise FitError(
                 f"fit.gyr_triad: session {row['session']!r} has no accepted rate plateau"
             )
-        offset, scale, _ = _conversion("gyr", row, axis_t)
-        raw, raw_se = _means(seg, GYR, "n_eff_gyr")
-        w_o = (raw - offset) / scale  # Eq. (17)
-        sigma = raw_se / np.abs(scale)
+        gyr = converted_means(seg, sensor="gyr", session_row=row, axis=axis_t)
+        w_o, sigma = gyr.value, gyr.sigma  # Eq. (17)
         w_ref = seg.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
         if not np.all(np.isfinite(w_ref)):
             raise FitError(
@@ -363,18 +287,17 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
         acc_p = _acc_params_for(acc_t, unit, row["session"])
         if acc_p is not None:
             p_acc, se_acc = acc_p
-            a_off, a_scale, _ = _conversion("acc", row, axis_t)
-            a_raw, a_se = _means(seg, ACC, "n_eff_acc")
-            f_acc = G0 * (a_raw - a_off) / a_scale  # Eq. (10)
+            acc = converted_means(seg, sensor="acc", session_row=row, axis=axis_t)
+            f_acc = acc.value  # Eq. (10)
             # the coefficients table holds standard errors only: correlations are dropped
             est = np.flatnonzero(se_acc > 0)
             gkw = {
                 "gravity": acc_forward(p_acc, f_acc),  # Eq. (14)
-                "gravity_sigma": np.maximum(G0 * a_se / np.abs(a_scale), 1e-12),
+                "gravity_sigma": np.maximum(acc.sigma, 1e-12),
                 "gravity_jac": acc_forward_jacobian(p_acc, f_acc)[:, :, est],
                 "gravity_param_cov": np.diag(se_acc[est] ** 2),
             }
-        temp = _mean_temp(seg)
+        temp = mean_temp(seg)
         for method in params.methods:
             fit = fit_gyr_triad(
                 w_o,
@@ -403,95 +326,19 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
 # --------------------------------------------------------------------------- examples
 
 
-def _example_tables(kind: Literal["static", "rate"]) -> tuple[pl.DataFrame, pl.DataFrame]:
-    """A small noise-free unit in SI units: eighteen poses / eighteen rate directions."""
-    from strapcal.models import acc_inverse, gyr_inverse
-
-    r = float(np.sqrt(0.5))
-    dirs = [list(v) for v in np.eye(3)] + [list(-v) for v in np.eye(3)]
-    for i, j in ((0, 1), (1, 2), (0, 2)):
-        for si in (1.0, -1.0):
-            for sj in (1.0, -1.0):
-                v = [0.0, 0.0, 0.0]
-                v[i], v[j] = si * r, sj * r
-                dirs.append(v)
-    d = np.array(dirs)
-    p = np.array([0.01, -0.02, 0.015, 0.04, -0.03, 0.05, 0.01, -0.005, 0.02, 1e-3, -2e-3, 5e-4])
-    q = np.array([0.01, 0.02, -0.01, -0.02, 0.005, 0.015, 0.5, -0.8, 1.2, 0.01, -0.02, 0.03])
-    acc = acc_inverse(p, G0 * d)
-    gyr = gyr_inverse(q, 100.0 * d) if kind == "rate" else np.zeros_like(d)
-    n = len(d)
-    protocol = "eighteen_position" if kind == "static" else "eighteen_rate"
-    cols: dict[str, Any] = {
-        "unit": ["imu-1"] * n,
-        "session": ["s1"] * n,
-        "segment_id": list(range(n)),
-        "kind": [kind] * n,
-        "t_start": [3.0 * i for i in range(n)],
-        "t_end": [3.0 * i + 1.5 for i in range(n)],
-        "i_start": [300 * i for i in range(n)],
-        "i_end": [300 * i + 150 for i in range(n)],
-        "n": [150] * n,
-    }
-    for k, c in enumerate(ACC):
-        cols[f"mean_{c}"] = acc[:, k].tolist()
-    for k, c in enumerate(GYR):
-        cols[f"mean_{c}"] = gyr[:, k].tolist()
-    for c in ACC:
-        cols[f"std_{c}"] = [0.01] * n
-    for c in GYR:
-        cols[f"std_{c}"] = [0.05] * n
-    cols |= {
-        "n_eff_acc": [40.0] * n,
-        "n_eff_gyr": [40.0] * n,
-        "temp_c": [25.0] * n,
-        "step": list(range(n)),
-        "cmd_gx": d[:, 0].tolist(),
-        "cmd_gy": d[:, 1].tolist(),
-        "cmd_gz": d[:, 2].tolist(),
-        "cmd_wx": (100.0 * d[:, 0]).tolist() if kind == "rate" else [None] * n,
-        "cmd_wy": (100.0 * d[:, 1]).tolist() if kind == "rate" else [None] * n,
-        "cmd_wz": (100.0 * d[:, 2]).tolist() if kind == "rate" else [None] * n,
-        "cmd_angle_deg": [None] * n,
-        "saturated": [False] * n,
-        "rejected": [None] * n,
-    }
-    segments = pl.DataFrame(cols, schema=SEGMENTS)
-    sessions = pl.DataFrame(
-        {
-            "unit": ["imu-1"],
-            "session": ["s1"],
-            "date": ["2026-12-12"],
-            "sensor_model": ["si"],
-            "acc_raw_unit": ["m/s^2"],
-            "gyr_raw_unit": ["deg/s"],
-            "sample_rate_hz": [100.0],
-            "protocol": [protocol],
-            "protocol_yaml": [""],
-            "temperature_setpoint_c": [None],
-            "operator": [None],
-            "notes": [None],
-            "source_hash": ["0" * 64],
-        },
-        schema=SESSIONS,
+def _example_context(kind: Literal["static", "rate"]) -> StageContext:
+    segments, sessions = example_tables(kind)
+    return StageContext(
+        unit="imu-1", inputs={"segments": segments, "sessions": sessions}, units=("imu-1",)
     )
-    return segments, sessions
 
 
 def _acc_example() -> tuple[StageContext, Any]:
-    segments, sessions = _example_tables("static")
-    ctx = StageContext(
-        unit="imu-1", inputs={"segments": segments, "sessions": sessions}, units=("imu-1",)
-    )
-    return ctx, AccTriadParams()
+    return _example_context("static"), AccTriadParams()
 
 
 def _gyr_example() -> tuple[StageContext, Any]:
-    segments, sessions = _example_tables("rate")
-    ctx = StageContext(
-        unit="imu-1", inputs={"segments": segments, "sessions": sessions}, units=("imu-1",)
-    )
-    return ctx, GyrTriadParams()
+    return _example_context("rate"), GyrTriadParams()
 
 
 EXAMPLES: dict[str, Callable[[], tuple[StageContext, Any]]] = {

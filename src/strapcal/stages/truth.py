@@ -8,8 +8,9 @@ it (:mod:`strapcal.sim.reexpress`) for exactly the conversion and gauge each fit
 
 * triad rows (``sensor`` ``acc``/``gyr``, one block of 12 per fitted session): the true
   parameters at the session's temperature, re-expressed for the per-axis conversion the triad
-  stage picks (the same rule as :mod:`strapcal.stages.triad`: the session's own ``axis_linear``
-  rows, else those of the first axis session, else the nominal sensor conversion) and, for the
+  stage picks (:func:`strapcal.stages._common.session_conversion`: the session's own
+  ``axis_linear`` rows, else those of the first axis session, else the nominal sensor
+  conversion) and, for the
   gyro, put in the gauge of the fit's residual (``params.gyr_gauge``; ``auto`` reads it from the
   ``gyr_triad`` coefficients: the three Eq. (8) gauge angles reported unobservable means the norm
   residual);
@@ -49,8 +50,7 @@ from strapcal.errors import ConfigError, InputError
 from strapcal.fit.triad import GYR_GAUGE
 from strapcal.models import ACC_PARAMS, ACC_UOM, G0, GYR_PARAMS, GYR_UOM
 from strapcal.pipeline.registry import StageContext, Table, stage
-from strapcal.schemas import AXES, COEFFICIENTS, SEGMENTS, SESSIONS
-from strapcal.sensors import get_sensor_model
+from strapcal.schemas import AXES, COEFFICIENTS, SEGMENTS
 from strapcal.sim.reexpress import (
     GyrGauge,
     axis_line,
@@ -58,6 +58,12 @@ from strapcal.sim.reexpress import (
     noise_free_raw,
     reexpress_acc,
     reexpress_gyr,
+)
+from strapcal.stages._common import (
+    example_sessions,
+    select_sessions,
+    session_conversion,
+    session_names,
 )
 
 __all__ = ["BASIS", "EXAMPLES", "TruthForFitParams", "truth_for_fit"]
@@ -77,15 +83,7 @@ BASIS: dict[str, pl.DataType] = {
 _SENSOR_PARAMS = {"acc": ACC_PARAMS, "gyr": GYR_PARAMS}
 _Row = tuple[str, str, str, str, float, str, float | None]
 _SENSOR_UOM = {"acc": ACC_UOM, "gyr": GYR_UOM}
-
-
-def _names(values: Any, name: str) -> tuple[str, ...]:
-    if isinstance(values, str) or not all(isinstance(v, str) for v in values):
-        raise ConfigError(
-            f"sim.truth_for_fit: params.{name} must be a list of session ids or protocol names, "
-            f"got {values!r}"
-        )
-    return tuple(values)
+_STAGE = "sim.truth_for_fit"
 
 
 @dataclass(frozen=True)
@@ -110,8 +108,16 @@ class TruthForFitParams:
     g_local: float = G0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "acc_sessions", _names(self.acc_sessions, "acc_sessions"))
-        object.__setattr__(self, "gyr_sessions", _names(self.gyr_sessions, "gyr_sessions"))
+        object.__setattr__(
+            self,
+            "acc_sessions",
+            session_names(self.acc_sessions, stage=_STAGE, param="acc_sessions"),
+        )
+        object.__setattr__(
+            self,
+            "gyr_sessions",
+            session_names(self.gyr_sessions, stage=_STAGE, param="gyr_sessions"),
+        )
         if self.gyr_gauge not in ("auto", "norm", "vector"):
             raise ConfigError(
                 "sim.truth_for_fit: params.gyr_gauge must be auto, norm or vector, "
@@ -181,32 +187,6 @@ def _truth_for(truth: pl.DataFrame, session: str) -> _Truth:
 # --------------------------------------------------------------------------- fit bases
 
 
-def conversion_used(
-    sensor: Literal["acc", "gyr"], session_row: dict[str, Any], axis: pl.DataFrame | None
-) -> tuple[np.ndarray, np.ndarray, str]:
-    """The per-axis ``(offset, scale)`` a triad fit of ``session_row`` converts with, and its
-    source: the rule of :mod:`strapcal.stages.triad` (own ``axis_linear`` rows, else those of the
-    first axis session, else the nominal conversion of the session's sensor model)."""
-    if axis is not None and axis.height:
-        rows = axis.filter((pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear"))
-        same = rows.filter(pl.col("session") == session_row["session"])
-        rows = same if same.height else rows
-        if rows.height:
-            first = rows["session"].sort()[0]
-            rows = rows.filter(pl.col("session") == first)
-            vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
-            try:
-                scale = np.array([vals[f"S_f_{a}"] for a in AXES], dtype=np.float64)
-                offset = np.array([vals[f"b_raw_{a}"] for a in AXES], dtype=np.float64)
-            except (KeyError, TypeError):
-                scale = offset = np.array([])
-            if scale.size == 3 and np.all(np.isfinite(scale)) and np.all(scale != 0):
-                return offset, scale, f"fit.axis ({first})"
-    model = get_sensor_model(str(session_row["sensor_model"]))
-    conv = model.acc if sensor == "acc" else model.gyr
-    return np.full(3, conv.offset), np.full(3, conv.scale), f"nominal {model.name}"
-
-
 def gauge_used(gyr: pl.DataFrame | None, session: str, default: str) -> GyrGauge:
     """The gyro fit's gauge: ``norm`` when its coefficients for ``session`` report all three
     Eq. (8) gauge angles unobservable, ``vector`` when they report any of them; ``default``
@@ -232,18 +212,11 @@ def gauge_used(gyr: pl.DataFrame | None, session: str, default: str) -> GyrGauge
     return "vector" if seen.height else "norm"
 
 
-def _select(sessions: pl.DataFrame, names: tuple[str, ...]) -> list[dict[str, Any]]:
-    rows = sessions.filter(
-        pl.col("session").is_in(list(names)) | pl.col("protocol").is_in(list(names))
-    )
-    return rows.sort("session").to_dicts()
-
-
 def _fit_sessions(
     sessions: pl.DataFrame, fit: pl.DataFrame | None, sensor: str, names: tuple[str, ...]
 ) -> list[dict[str, Any]]:
     if fit is None:
-        return _select(sessions, names)
+        return select_sessions(sessions, names)
     ids = fit.filter(pl.col("sensor") == sensor)["session"].unique().to_list()
     return sessions.filter(pl.col("session").is_in(ids)).sort("session").to_dicts()
 
@@ -378,7 +351,7 @@ def _triad_rows(
 ) -> tuple[list[_Row], str]:
     temp = _session_temp(row, truth)
     sf_true, b_true = truth.conversion(sensor)
-    offset, scale, source = conversion_used(sensor, row, axis)
+    offset, scale, source = session_conversion(sensor, row, axis)
     p = truth.params_at(sensor, temp)
     if sensor == "acc":
         q = reexpress_acc(p, sf_true=sf_true, braw_true=b_true, sf=scale, braw=offset)
@@ -406,7 +379,13 @@ def _triad_rows(
         "gyr_triad",
     ),
     outputs={"truth": Table(COEFFICIENTS), "basis": Table(BASIS)},
-    modules=("strapcal.sim.reexpress", "strapcal.fit.triad", "strapcal.models", "strapcal.sensors"),
+    modules=(
+        "strapcal.sim.reexpress",
+        "strapcal.fit.triad",
+        "strapcal.models",
+        "strapcal.sensors",
+        "strapcal.stages._common",
+    ),
 )
 def truth_for_fit(ctx: StageContext, params: TruthForFitParams) -> dict[str, pl.DataFrame]:
     """The truth re-expressed for the conversion and gauge of each fit (module docstring)."""
@@ -505,7 +484,7 @@ def _example() -> tuple[StageContext, Any]:
     from strapcal.sim import draw_unit, get_preset, truth_coefficients
 
     unit = draw_unit(get_preset("paper"), unit="sim-0001", seed=7)
-    sessions = pl.DataFrame(
+    sessions = example_sessions(
         [
             {
                 "unit": "sim-0001",
@@ -514,17 +493,10 @@ def _example() -> tuple[StageContext, Any]:
                 "sensor_model": unit.sensor_model,
                 "acc_raw_unit": unit.acc_raw_unit,
                 "gyr_raw_unit": unit.gyr_raw_unit,
-                "sample_rate_hz": 100.0,
                 "protocol": name,
-                "protocol_yaml": None,
-                "temperature_setpoint_c": None,
-                "operator": None,
-                "notes": None,
-                "source_hash": "0" * 64,
             }
             for name in ("eighteen_position", "eighteen_rate")
-        ],
-        schema=SESSIONS,
+        ]
     )
     truth = pl.concat(
         [truth_coefficients(unit, unit="sim-0001", session=s) for s in sessions["session"]]

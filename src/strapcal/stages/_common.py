@@ -1,0 +1,265 @@
+"""Shared pieces of the stage adapters: session selection, segment means and their conversion.
+
+Per-axis conversion of segment means (architecture section 4): with the ``fit.axis``
+coefficients (method ``axis_linear``) ``F_o = g0 (D - b_raw)/S_f`` (Eq. 10) and
+``w_o = (V - b_raw)/S_f`` (Eq. 17); without them the session's nominal sensor conversion
+(:mod:`strapcal.sensors`). Standard errors of the means are ``std / sqrt(n_eff)`` converted the
+same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import polars as pl
+
+from strapcal.errors import ConfigError
+from strapcal.models import G0
+from strapcal.pipeline.registry import StageContext
+from strapcal.schemas import ACC, AXES, GYR, SEGMENTS, SESSIONS
+from strapcal.sensors import get_sensor_model
+
+__all__ = [
+    "ConvertedMeans",
+    "concat_or_empty",
+    "converted_means",
+    "example_sessions",
+    "example_tables",
+    "mean_temp",
+    "optional_table",
+    "segment_means",
+    "select_sessions",
+    "session_conversion",
+    "session_names",
+    "usable_segments",
+]
+
+
+def session_names(values: Any, *, stage: str, param: str = "sessions") -> tuple[str, ...]:
+    """``values`` as a tuple of session ids or protocol names.
+
+    Raises
+    ------
+    ConfigError
+        When ``values`` is a single string or holds anything but strings.
+    """
+    if isinstance(values, str) or not all(isinstance(v, str) for v in values):
+        raise ConfigError(
+            f"{stage}: params.{param} must be a list of session ids or protocol names, "
+            f"got {values!r}"
+        )
+    return tuple(values)
+
+
+def select_sessions(
+    sessions: pl.DataFrame, names: Sequence[str], *, unit: str | None = None
+) -> list[dict[str, Any]]:
+    """The rows of ``sessions`` whose id or protocol name is in ``names``, sorted by session id
+    (only those of ``unit`` when it is given and not empty)."""
+    rows = sessions.filter(
+        pl.col("session").is_in(list(names)) | pl.col("protocol").is_in(list(names))
+    )
+    if unit:
+        rows = rows.filter(pl.col("unit") == unit)
+    return rows.sort("session").to_dicts()
+
+
+def optional_table(ctx: StageContext, role: str) -> pl.DataFrame | None:
+    """The input ``role`` when it is a table, else ``None``."""
+    value = ctx.inputs.get(role)
+    return value if isinstance(value, pl.DataFrame) else None
+
+
+def session_conversion(
+    sensor: Literal["acc", "gyr"], session_row: dict[str, Any], axis: pl.DataFrame | None
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """The per-axis ``(offset, scale)`` in raw units (scale per g or per deg/s) a triad fit of
+    ``session_row`` converts with, and its source.
+
+    The session's own ``axis_linear`` rows of ``axis``, else those of the first axis session,
+    else the nominal conversion of the session's sensor model.
+    """
+    if axis is not None and axis.height:
+        rows = axis.filter((pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear"))
+        same = rows.filter(pl.col("session") == session_row["session"])
+        rows = same if same.height else rows
+        if rows.height:
+            first = rows["session"].sort()[0]
+            rows = rows.filter(pl.col("session") == first)
+            vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
+            try:
+                scale = np.array([vals[f"S_f_{a}"] for a in AXES], dtype=np.float64)
+                offset = np.array([vals[f"b_raw_{a}"] for a in AXES], dtype=np.float64)
+            except (KeyError, TypeError):
+                scale = offset = np.array([])
+            if scale.size == 3 and np.all(np.isfinite(scale)) and np.all(scale != 0):
+                return offset, scale, f"fit.axis ({first})"
+    model = get_sensor_model(str(session_row["sensor_model"]))
+    conv = model.acc if sensor == "acc" else model.gyr
+    return np.full(3, conv.offset), np.full(3, conv.scale), f"nominal {model.name}"
+
+
+def segment_means(
+    seg: pl.DataFrame, cols: Sequence[str], neff: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Raw segment means of columns ``cols`` and their standard errors ``std / sqrt(n_eff)``
+    (``n_eff`` column ``neff``; null or below 1 counts as 1)."""
+    mean = seg.select([f"mean_{c}" for c in cols]).to_numpy().astype(np.float64)
+    std = seg.select([f"std_{c}" for c in cols]).to_numpy().astype(np.float64)
+    n_eff = np.maximum(seg[neff].fill_null(1.0).to_numpy().astype(np.float64), 1.0)
+    return mean, std / np.sqrt(n_eff)[:, None]
+
+
+@dataclass(frozen=True)
+class ConvertedMeans:
+    """Segment means of one sensor, raw and converted.
+
+    Attributes
+    ----------
+    raw, raw_se
+        Raw means and their standard errors, shape (n, 3).
+    value, sigma
+        Converted means (``F_o`` in m/s^2 or ``w_o`` in deg/s) and their standard errors.
+    offset, scale
+        The per-axis conversion used (:func:`session_conversion`).
+    source
+        Where the conversion came from.
+    """
+
+    raw: np.ndarray
+    raw_se: np.ndarray
+    value: np.ndarray
+    sigma: np.ndarray
+    offset: np.ndarray
+    scale: np.ndarray
+    source: str
+
+
+def converted_means(
+    seg: pl.DataFrame,
+    *,
+    sensor: Literal["acc", "gyr"],
+    session_row: dict[str, Any],
+    axis: pl.DataFrame | None,
+) -> ConvertedMeans:
+    """The segment means of ``sensor`` converted with :func:`session_conversion`."""
+    offset, scale, source = session_conversion(sensor, session_row, axis)
+    if sensor == "acc":
+        raw, raw_se = segment_means(seg, ACC, "n_eff_acc")
+        value = G0 * (raw - offset) / scale  # Eq. (10)
+        sigma = G0 * raw_se / np.abs(scale)
+    else:
+        raw, raw_se = segment_means(seg, GYR, "n_eff_gyr")
+        value = (raw - offset) / scale  # Eq. (17)
+        sigma = raw_se / np.abs(scale)
+    return ConvertedMeans(
+        raw=raw, raw_se=raw_se, value=value, sigma=sigma, offset=offset, scale=scale, source=source
+    )
+
+
+def usable_segments(seg: pl.DataFrame, kind: str) -> pl.DataFrame:
+    """Accepted, unsaturated segments of ``kind``, in time order."""
+    return seg.filter(
+        (pl.col("kind") == kind)
+        & pl.col("rejected").is_null()
+        & ~pl.col("saturated").fill_null(False)
+    ).sort("t_start")
+
+
+def mean_temp(seg: pl.DataFrame) -> float | None:
+    """Mean ``temp_c`` of the segments, ``None`` without any."""
+    t = seg["temp_c"].drop_nulls()
+    return float(t.mean()) if t.len() else None  # type: ignore[arg-type]
+
+
+def concat_or_empty(frames: list[pl.DataFrame], schema: dict[str, pl.DataType]) -> pl.DataFrame:
+    """``frames`` concatenated, or an empty frame of ``schema`` when there are none."""
+    return pl.concat(frames) if frames else pl.DataFrame(schema=schema)
+
+
+# --------------------------------------------------------------------------- examples
+
+
+def example_sessions(rows: Sequence[dict[str, Any]]) -> pl.DataFrame:
+    """A SESSIONS table of the given rows; missing columns take example defaults (unit ``imu-1``,
+    session ``s1``, sensor model ``si`` in SI raw units at 100 Hz, no protocol text)."""
+    defaults: dict[str, Any] = {
+        "unit": "imu-1",
+        "session": "s1",
+        "date": "2026-12-12",
+        "sensor_model": "si",
+        "acc_raw_unit": "m/s^2",
+        "gyr_raw_unit": "deg/s",
+        "sample_rate_hz": 100.0,
+        "protocol": None,
+        "protocol_yaml": None,
+        "temperature_setpoint_c": None,
+        "operator": None,
+        "notes": None,
+        "source_hash": "0" * 64,
+    }
+    return pl.DataFrame([defaults | dict(r) for r in rows], schema=SESSIONS)
+
+
+def example_tables(kind: Literal["static", "rate"]) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """A small noise-free unit in SI units: eighteen poses / eighteen rate directions.
+
+    Returns the SEGMENTS and SESSIONS tables of session ``s1`` of unit ``imu-1``.
+    """
+    from strapcal.models import acc_inverse, gyr_inverse
+
+    r = float(np.sqrt(0.5))
+    dirs = [list(v) for v in np.eye(3)] + [list(-v) for v in np.eye(3)]
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        for si in (1.0, -1.0):
+            for sj in (1.0, -1.0):
+                v = [0.0, 0.0, 0.0]
+                v[i], v[j] = si * r, sj * r
+                dirs.append(v)
+    d = np.array(dirs)
+    p = np.array([0.01, -0.02, 0.015, 0.04, -0.03, 0.05, 0.01, -0.005, 0.02, 1e-3, -2e-3, 5e-4])
+    q = np.array([0.01, 0.02, -0.01, -0.02, 0.005, 0.015, 0.5, -0.8, 1.2, 0.01, -0.02, 0.03])
+    acc = acc_inverse(p, G0 * d)  # Eq. (14) inverted
+    gyr = gyr_inverse(q, 100.0 * d) if kind == "rate" else np.zeros_like(d)  # Eq. (15) inverted
+    n = len(d)
+    protocol = "eighteen_position" if kind == "static" else "eighteen_rate"
+    cols: dict[str, Any] = {
+        "unit": ["imu-1"] * n,
+        "session": ["s1"] * n,
+        "segment_id": list(range(n)),
+        "kind": [kind] * n,
+        "t_start": [3.0 * i for i in range(n)],
+        "t_end": [3.0 * i + 1.5 for i in range(n)],
+        "i_start": [300 * i for i in range(n)],
+        "i_end": [300 * i + 150 for i in range(n)],
+        "n": [150] * n,
+    }
+    for k, c in enumerate(ACC):
+        cols[f"mean_{c}"] = acc[:, k].tolist()
+    for k, c in enumerate(GYR):
+        cols[f"mean_{c}"] = gyr[:, k].tolist()
+    for c in ACC:
+        cols[f"std_{c}"] = [0.01] * n
+    for c in GYR:
+        cols[f"std_{c}"] = [0.05] * n
+    cols |= {
+        "n_eff_acc": [40.0] * n,
+        "n_eff_gyr": [40.0] * n,
+        "temp_c": [25.0] * n,
+        "step": list(range(n)),
+        "cmd_gx": d[:, 0].tolist(),
+        "cmd_gy": d[:, 1].tolist(),
+        "cmd_gz": d[:, 2].tolist(),
+        "cmd_wx": (100.0 * d[:, 0]).tolist() if kind == "rate" else [None] * n,
+        "cmd_wy": (100.0 * d[:, 1]).tolist() if kind == "rate" else [None] * n,
+        "cmd_wz": (100.0 * d[:, 2]).tolist() if kind == "rate" else [None] * n,
+        "cmd_angle_deg": [None] * n,
+        "saturated": [False] * n,
+        "rejected": [None] * n,
+    }
+    segments = pl.DataFrame(cols, schema=SEGMENTS)
+    sessions = example_sessions([{"protocol": protocol, "protocol_yaml": ""}])
+    return segments, sessions
