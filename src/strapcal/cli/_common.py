@@ -1,16 +1,218 @@
-"""Shared CLI helpers: one-line errors on stderr with a non-zero exit code."""
+"""Shared CLI helpers: one-line errors on stderr with a non-zero exit code.
+
+:func:`fail` prints ``error: ...`` and exits. :func:`install` gives the ``strapcal`` group a class
+that (a) reports usage errors (unknown option, bad option value, missing argument) as one
+``error:`` line naming the command and pointing at its ``--help`` instead of a multi-line box,
+(b) turns Ctrl-C into ``error: interrupted`` with exit code 130, and (c) lists the commands in
+workflow order, grouped into panels.
+"""
 
 from __future__ import annotations
 
+import re
 import sys
-from typing import NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import typer
+from typer.core import TyperGroup
 
-__all__ = ["fail"]
+try:  # typer >= 0.20 ships its own copy of click
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # pragma: no cover - older typer on plain click
+    from click import exceptions as click_exceptions  # type: ignore[no-redef]
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+__all__ = [
+    "COMMAND_PANELS",
+    "PROJECT_HELP",
+    "check_lock",
+    "fail",
+    "help_text",
+    "install",
+    "one_line",
+    "os_error",
+]
+
+#: Help panels of ``strapcal --help`` in workflow order; commands not named here come last.
+COMMAND_PANELS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("Project", ("init", "run", "status", "dag", "show", "gc", "params", "metrics")),
+    ("Data", ("import", "units", "simulate", "protocols", "record", "emulate")),
+    ("Calibration", ("calibrate", "apply", "export", "import-cal", "export-thermal")),
+    ("Fleet", ("registry", "audit")),
+)
+
+
+_INTERRUPTED = 130
+_INTERRUPT_MSG = "interrupted (Ctrl-C); finished results are kept, rerun the command to complete"
+
+
+#: The ``--project``/``-C`` help of every command that works inside a project.
+PROJECT_HELP = "Project folder (default: the current directory)."
+
+
+def help_text(doc: str | None) -> str:
+    """A docstring as ``--help`` text: the lines of each paragraph joined into one.
+
+    Paragraphs of example command lines (``$ ...`` under a ``Label:`` line) keep their line
+    breaks (the rich help keeps them as written).
+    """
+    import inspect
+
+    out: list[str] = []
+    for para in inspect.cleandoc(doc or "").split("\n\n"):
+        lines = [ln.strip() for ln in para.splitlines() if ln.strip()]
+        if lines and all(ln.startswith("$") or ln.endswith(":") for ln in lines):
+            out.append("\n".join(lines))
+        else:
+            out.append(" ".join(lines))
+    return "\n\n".join(out)
+
+
+def one_line(text: str) -> str:
+    """The first non-empty line of ``text`` (collapsed whitespace), for an ``error:`` line."""
+    for line in str(text).splitlines():
+        if line.strip():
+            return " ".join(line.split())
+    return ""
 
 
 def fail(message: str, *, code: int = 2) -> NoReturn:
-    """Print ``error: message`` on stderr and exit with ``code``."""
-    print(f"error: {message}", file=sys.stderr)
+    """Print ``error: message`` (its first line) on stderr and exit with ``code``."""
+    print(f"error: {one_line(message) or 'failed'}", file=sys.stderr)
     raise typer.Exit(code)
+
+
+def os_error(exc: OSError, *, fallback: object = "") -> str:
+    """One line for a file-system error: the path, the reason and what to do about it."""
+    import errno
+
+    path = exc.filename or fallback or "file"
+    reason = exc.strerror or type(exc).__name__
+    hint = {
+        errno.EACCES: "check its permissions",
+        errno.EPERM: "check its permissions",
+        errno.EROFS: "the file system is read-only; use a writable location",
+        errno.ENOSPC: "free some disk space and retry",
+        errno.ENOENT: "check the path",
+        errno.ENOTDIR: "check the path",
+        errno.EISDIR: "give a file, not a directory",
+    }.get(exc.errno or -1, "")
+    return f"{path}: {reason}" + (f"; {hint}" if hint else "")
+
+
+def check_lock(project: Path | None) -> None:
+    """Refuse a corrupted pipeline.lock before any work (a run would otherwise compute first).
+
+    The error names the file and the two ways out: restore it from git, or delete it so the
+    next ``strapcal run`` rebuilds it from the cache.
+    """
+    from pathlib import Path
+
+    from strapcal.errors import ConfigError
+    from strapcal.pipeline.lockfile import LOCK_FILE, read_lock
+
+    root = Path(".") if project is None else Path(project)
+    path = root / LOCK_FILE
+    if not path.is_file() or not (root / "pipeline.yaml").is_file():
+        return
+    fix = (
+        f"restore it ('git checkout {LOCK_FILE}') or delete it and run 'strapcal run' to "
+        "rebuild it from the cache"
+    )
+    try:
+        read_lock(root)
+    except UnicodeDecodeError:
+        fail(f"{path}: not a valid lock file (not UTF-8 text); {fix}")
+    except ConfigError as exc:
+        msg = str(exc)
+        if msg.startswith(LOCK_FILE + ":"):
+            msg = str(path) + msg[len(LOCK_FILE) :]
+        fail(f"{msg}; {fix}")
+    except OSError as exc:
+        fail(os_error(exc, fallback=path))
+
+
+def _command_path(exc: click_exceptions.ClickException) -> str:
+    ctx = getattr(exc, "ctx", None)
+    return ctx.command_path if ctx is not None else "strapcal"
+
+
+def _bad_value(exc: BaseException) -> Any:
+    """The offending input of a failed type coercion, when the cause records it."""
+    cause = exc.__cause__
+    errors = getattr(cause, "errors", None)
+    if callable(errors):
+        try:
+            first = errors()[0]
+        except Exception:  # noqa: BLE001 - best effort only
+            return None
+        return first.get("input") if isinstance(first, dict) else None
+    return None
+
+
+class StrapcalGroup(TyperGroup):
+    """The top-level group: workflow-ordered help and one-line usage errors."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        order = [name for _, names in COMMAND_PANELS for name in names]
+        rank = {name: i for i, name in enumerate(order)}
+        panel = {name: title for title, names in COMMAND_PANELS for name in names}
+        self.commands = dict(
+            sorted(self.commands.items(), key=lambda kv: (rank.get(kv[0], len(order)), kv[0]))
+        )
+        for name, cmd in self.commands.items():
+            cmd.rich_help_panel = panel.get(name, "Other")  # type: ignore[attr-defined]
+
+    def main(self, *args: Any, **kwargs: Any) -> Any:  # noqa: D102
+        kwargs["standalone_mode"] = False
+        kwargs.setdefault("prog_name", "strapcal")
+        try:
+            rv = super().main(*args, **kwargs)
+        except click_exceptions.NoArgsIsHelpError as exc:
+            # a bare group (``strapcal params``) prints its help, as click does
+            text = exc.ctx.get_help()  # rich help prints itself and returns ""
+            if text:
+                typer.echo(text, err=True)
+            sys.exit(2)
+        except click_exceptions.ClickException as exc:
+            path = _command_path(exc)
+            msg = one_line(exc.format_message()).rstrip(".")
+            value = _bad_value(exc)
+            if value is not None:
+                msg = re.sub(
+                    r"Input should be (?:a valid |an? )?([\w ]+?)(?:,.*)?$",
+                    lambda m: f"{value!r} is not a valid {m.group(1)}",
+                    msg,
+                )
+                if repr(value) not in msg:
+                    msg += f" (got {value!r})"
+            print(f"error: {path}: {msg} (see '{path} --help')", file=sys.stderr)
+            sys.exit(exc.exit_code)
+        except OSError as exc:
+            print(f"error: {os_error(exc)}", file=sys.stderr)
+            sys.exit(1)
+        except Exception as exc:
+            from strapcal.errors import FitError, StrapcalError
+
+            if not isinstance(exc, StrapcalError):
+                raise
+            print(f"error: {one_line(str(exc)) or type(exc).__name__}", file=sys.stderr)
+            sys.exit(1 if isinstance(exc, FitError) else 2)
+        except (typer.Abort, KeyboardInterrupt):
+            print(f"error: {_INTERRUPT_MSG}", file=sys.stderr)
+            sys.exit(_INTERRUPTED)
+        if rv == _INTERRUPTED:  # typer turns KeyboardInterrupt into exit code 130
+            print(f"error: {_INTERRUPT_MSG}", file=sys.stderr)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def install(app: typer.Typer) -> None:
+    """Give ``app`` the :class:`StrapcalGroup` class (call from a module's ``register``)."""
+    from typer.models import DefaultPlaceholder
+
+    current = app.info.cls
+    if current is None or isinstance(current, DefaultPlaceholder) or current is TyperGroup:
+        app.info.cls = StrapcalGroup

@@ -16,9 +16,19 @@ from typing import Annotated, Any
 
 import typer
 
-from strapcal.cli._common import fail
+from strapcal.cli._common import fail, help_text
 
 __all__ = ["register"]
+
+_CALIBRATE_DOC = """Calibrate the accelerometer (and gyro) triad of one recording; no project needed.
+
+Detects the protocol's static poses (and rate plateaus), fits Eq. (14) (and Eq. (15)) and prints
+the coefficients beside the paper's one-step solution, with residuals.
+
+Examples:
+$ strapcal calibrate tilt.csv --protocol eighteen_position
+$ strapcal calibrate raw.parquet --protocol eighteen_position --sensor-preset adxl202_adxrs150 --gyro-file rate.parquet --json
+"""
 
 _ACC_SI = {"m/s^2": 1.0, "g": 9.80665}
 _GYR_SI = {"deg/s": 1.0, "rad/s": 180.0 / math.pi}
@@ -29,8 +39,10 @@ def _read_samples(path: Path) -> Any:
 
     from strapcal.errors import InputError
 
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory; give the recording file inside it")
     if not path.is_file():
-        raise InputError(f"{path}: no such file")
+        raise InputError(f"{path}: no such file; check the path")
     suffix = path.suffix.lower()
     try:
         if suffix in (".parquet", ".pq"):
@@ -217,6 +229,11 @@ def _calibrate(
     g = float(gravity) if gravity is not None else G0
     if not 9.7 < g < 9.9:
         raise ConfigError(f"--gravity {gravity!r} is not an Earth gravity (9.7..9.9 m/s^2)")
+    if sample_rate is not None and not (math.isfinite(sample_rate) and sample_rate > 0):
+        raise ConfigError(f"--sample-rate must be a positive number of Hz, got {sample_rate}")
+    if gyro_file is not None and not gyro_file.is_file():
+        what = "is a directory" if gyro_file.is_dir() else "no such file"
+        raise ConfigError(f"--gyro-file {gyro_file}: {what}; give the rate-table recording")
     model, acc_u, gyr_u = _units(sensor_preset, raw_units)
     a_off, a_sc, w_off, w_sc = _convert(model, acc_u, gyr_u)
     seg = _detect(file, protocol=protocol, rate=sample_rate, model=model, acc_u=acc_u, gyr_u=gyr_u)
@@ -235,7 +252,10 @@ def _calibrate(
     sig = np.maximum(raw_se / abs(a_sc), 1e-9)
     fits: dict[tuple[str, str], Any] = {}
     for m in ("triad_lm", "paper_one_step"):
-        fits[("acc", m)] = fit_acc_triad(f_o, sigma=sig, g_local=g, method=m)  # type: ignore[arg-type]
+        try:
+            fits[("acc", m)] = fit_acc_triad(f_o, sigma=sig, g_local=g, method=m)  # type: ignore[arg-type]
+        except FitError as exc:
+            raise FitError(f"{file}: {exc}") from None
 
     gseg = seg
     if gyro_file is not None:
@@ -387,38 +407,58 @@ def _print_rich(doc: dict[str, Any], method: str) -> None:
 def register(app: typer.Typer) -> None:
     """Add ``strapcal calibrate``."""
 
-    @app.command("calibrate")
+    @app.command("calibrate", help=help_text(_CALIBRATE_DOC))
     def calibrate(
         file: Annotated[
-            Path, typer.Argument(help="CSV or Parquet recording (t, acc_*, gyr_*, temp_c)")
+            Path,
+            typer.Argument(
+                help="CSV or Parquet recording with columns t, acc_x..z and optionally gyr_x..z, temp_c."
+            ),
         ],
         protocol: Annotated[
-            str, typer.Option("--protocol", help="shipped protocol name or YAML file")
+            str,
+            typer.Option(
+                "--protocol",
+                help="Protocol the recording followed: a shipped name (strapcal protocols) or a YAML file.",
+            ),
         ],
         gyro_file: Annotated[
-            Path | None, typer.Option("--gyro-file", help="separate rate-table recording")
+            Path | None,
+            typer.Option("--gyro-file", help="Separate rate-table recording for the gyro triad."),
         ] = None,
         gyro_protocol: Annotated[
-            str, typer.Option("--gyro-protocol", help="protocol of --gyro-file")
+            str, typer.Option("--gyro-protocol", help="Protocol of --gyro-file.")
         ] = "eighteen_rate",
         sensor_preset: Annotated[
-            str | None, typer.Option("--sensor-preset", help="sensor model, e.g. adxl202_adxrs150")
+            str | None,
+            typer.Option(
+                "--sensor-preset",
+                help="Sensor model of raw readings, e.g. adxl202_adxrs150 (default: SI units).",
+            ),
         ] = None,
         raw_units: Annotated[
-            str | None, typer.Option("--raw-units", help="acc=m/s^2|g,gyr=deg/s|rad/s")
+            str | None,
+            typer.Option(
+                "--raw-units",
+                help="Units of SI-like readings, e.g. acc=g,gyr=rad/s (default acc=m/s^2,gyr=deg/s).",
+            ),
         ] = None,
         sample_rate: Annotated[
-            float | None, typer.Option("--sample-rate", help="Hz (default: from t)")
+            float | None, typer.Option("--sample-rate", help="Sample rate, Hz (default: from t).")
         ] = None,
         gravity: Annotated[
-            float | None, typer.Option("--gravity", help="local gravity, m/s^2 (default g0)")
+            float | None,
+            typer.Option("--gravity", help="Local gravity, m/s^2 (default: g0 = 9.80665)."),
         ] = None,
         method: Annotated[
-            str, typer.Option("--method", help="triad_lm | paper_one_step")
+            str,
+            typer.Option("--method", help="Fit to report: triad_lm (iterated) or paper_one_step."),
         ] = "triad_lm",
-        as_json: Annotated[bool, typer.Option("--json", help="print one JSON document")] = False,
+        as_json: Annotated[
+            bool, typer.Option("--json", help="Print one JSON document on stdout.")
+        ] = False,
     ) -> None:
-        """Calibrate the accelerometer (and gyro) triad of one recording."""
+        """Calibrate the accelerometer (and gyro) triad of one recording; no project needed."""
         from strapcal.errors import StrapcalError
 
         try:

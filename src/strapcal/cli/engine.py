@@ -10,13 +10,11 @@ from typing import Any
 
 import typer
 
-from strapcal.cli._common import fail
+from strapcal.cli._common import PROJECT_HELP, check_lock, fail, help_text, install, os_error
 
 __all__ = ["register"]
 
-_PROJECT = typer.Option(
-    None, "--project", "-C", help="Project directory (default: current directory)."
-)
+_PROJECT = typer.Option(None, "--project", "-C", help=PROJECT_HELP)
 
 
 def _api() -> Any:
@@ -29,6 +27,36 @@ def _errors() -> tuple[type[BaseException], ...]:
     from strapcal.errors import StrapcalError
 
     return (StrapcalError,)
+
+
+def _check_writable(project: Path | None) -> None:
+    """Refuse to start a run whose results could not be stored or published.
+
+    A run writes ``stages/``, ``.strapcal/``, ``pipeline.lock`` and each stage's ``publish:``
+    paths (``reports/...``); finding a read-only or non-folder there only after the work is done
+    would waste it, so each folder (or its nearest existing parent) is checked first.
+    """
+    import os
+
+    api = _api()
+    try:
+        pipe = api.load_project(project=project)
+    except _errors():
+        return  # the run itself reports the configuration error
+    root = Path(pipe.root)
+    folders = {root, root / "stages", root / ".strapcal"}
+    for decl in pipe.stages.values():
+        for template in decl.publish.values():
+            folders.add((root / template.replace("{unit}", "x")).parent)
+    for folder in sorted(folders):
+        probe = folder
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        rel = os.path.relpath(folder, root) if folder != root else str(root)
+        if not probe.is_dir():
+            fail(f"{rel}: {probe} is not a folder; move it away so results can be written there")
+        if not os.access(probe, os.W_OK | os.X_OK):
+            fail(f"{rel}: folder {probe} is not writable; fix its permissions (chmod u+w)")
 
 
 def _emit_json(data: Any) -> None:
@@ -45,32 +73,63 @@ def _table(headers: list[str], rows: list[list[str]]) -> None:
 
 
 def init_cmd(
-    directory: Path = typer.Argument(..., help="Directory to create the project in."),
+    directory: Path = typer.Argument(
+        ..., help="Folder to create the project in (may exist, empty)."
+    ),
     example: bool = typer.Option(
         False, "--example", help="Scaffold the self-contained example (a simulated unit) instead."
     ),
 ) -> None:
-    """Create a new project (pipeline.yaml, datasets/, stages/, reports/)."""
+    """Create a new project (pipeline.yaml, datasets/, stages/, reports/).
+
+    Examples:
+    $ strapcal init myproject
+    $ strapcal init --example demo && strapcal run -C demo
+    """
     try:
         dest = _api().init_project(path=directory, example=example)
     except _errors() as exc:
         fail(str(exc))
+    except OSError as exc:
+        fail(f"cannot create the project: {os_error(exc, fallback=directory)}", code=1)
     print(f"created project in {dest}", file=sys.stderr)
 
 
 def run_cmd(
-    targets: list[str] = typer.Argument(None, help="stage or stage@UNIT (default: everything)."),
+    targets: list[str] = typer.Argument(
+        None, help="STAGE or STAGE@UNIT, with their upstream (default: everything)."
+    ),
     jobs: int = typer.Option(None, "-j", "--jobs", help="Parallel workers (default: CPU count)."),
-    executor: str = typer.Option("processes", "--executor", help="inline | processes | dask"),
-    address: str = typer.Option(None, "--address", help="dask scheduler address."),
+    executor: str = typer.Option(
+        "processes", "--executor", help="Where stages run: inline, processes or dask."
+    ),
+    address: str = typer.Option(
+        None, "--address", help="Dask scheduler address (with --executor dask)."
+    ),
     force: bool = typer.Option(False, "--force", help="Recompute the targets even if cached."),
-    dry_run: bool = typer.Option(False, "--dry-run", help="List what would run and why."),
-    keep_going: bool = typer.Option(False, "--keep-going", "-k", help="Continue after failures."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="List what would run and why; run nothing."
+    ),
+    keep_going: bool = typer.Option(
+        False, "--keep-going", "-k", help="Run what does not depend on a failed stage."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
     as_json: bool = typer.Option(False, "--json", help="Print the run report as JSON on stdout."),
     project: Path = _PROJECT,
 ) -> None:
-    """Run the pipeline (or TARGETS with their upstream), reusing cached results."""
+    """Run the pipeline (or TARGETS with their upstream), reusing cached results.
+
+    Progress goes to stderr. Ctrl-C stops the run: finished stages stay cached and
+    pipeline.lock is left as it was; the next run completes the rest.
+
+    Examples:
+    $ strapcal run
+    $ strapcal run acc_triad@sim-0001 --force
+    $ strapcal run --dry-run
+    """
+    check_lock(project)
+    if not dry_run:
+        _check_writable(project)
     try:
         report = _api().run(
             project=project,
@@ -109,11 +168,17 @@ def run_cmd(
 
 def status_cmd(
     why: bool = typer.Option(False, "--why", help="Say what changed for stale instances."),
-    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
-    targets: list[str] = typer.Argument(None, help="stage or stage@UNIT (default: everything)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
+    targets: list[str] = typer.Argument(
+        None, help="STAGE or STAGE@UNIT, with their upstream (default: everything)."
+    ),
     project: Path = _PROJECT,
 ) -> None:
-    """Per instance: up to date or stale (with --why: which param, code, input or library changed)."""
+    """Show each stage instance as up to date or stale (--why: what changed).
+
+    A stale instance's reasons name the param, code, input or library version that changed.
+    """
+    check_lock(project)
     try:
         rows = _api().status(project=project, targets=tuple(targets or ()))
     except _errors() as exc:
@@ -129,10 +194,10 @@ def status_cmd(
 
 
 def dag_cmd(
-    mermaid: bool = typer.Option(False, "--mermaid", help="Mermaid flowchart."),
+    mermaid: bool = typer.Option(False, "--mermaid", help="Print a Mermaid flowchart instead."),
     project: Path = _PROJECT,
 ) -> None:
-    """Print the stage graph."""
+    """Print the stage graph (stages, their inputs and outputs)."""
     try:
         sys.stdout.write(_api().dag(project=project, mermaid=mermaid))
     except _errors() as exc:
@@ -142,10 +207,16 @@ def dag_cmd(
 def show_cmd(
     instance: str = typer.Argument(..., help="STAGE@UNIT (or STAGE for a collect stage)."),
     output: str = typer.Argument(None, help="Output name (default: the first)."),
-    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
     project: Path = _PROJECT,
 ) -> None:
-    """Show an instance's cached output: schema, head, object path."""
+    """Show an instance's cached output: schema, first rows and object path.
+
+    Examples:
+    $ strapcal show segment@sim-0001
+    $ strapcal show acc_triad@sim-0001 coefficients --json
+    """
+    check_lock(project)
     try:
         res = _api().show(project=project, instance=instance, output=output)
     except _errors() as exc:
@@ -163,7 +234,8 @@ def gc_cmd(
     dry_run: bool = typer.Option(False, "--dry-run", help="Only list what would be removed."),
     project: Path = _PROJECT,
 ) -> None:
-    """Remove cached objects no lock entry or run record refers to."""
+    """Remove cached objects that no lock entry or run record refers to."""
+    check_lock(project)
     try:
         res = _api().gc(project=project, dry_run=dry_run)
     except _errors() as exc:
@@ -206,31 +278,35 @@ metrics_app = typer.Typer(
 
 @params_app.command("diff")
 def params_diff_cmd(
-    rev: str = typer.Argument("HEAD", help="git revision (default HEAD)."),
-    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    rev: str = typer.Argument("HEAD", help="Git revision to compare with."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
     project: Path = _PROJECT,
 ) -> None:
-    """Params changed between pipeline.lock at REV and the working copy."""
+    """List the params that changed between pipeline.lock at REV and the working copy."""
     _diff_cmd("params", rev, as_json, project)
 
 
 @metrics_app.command("diff")
 def metrics_diff_cmd(
-    rev: str = typer.Argument("HEAD", help="git revision (default HEAD)."),
-    as_json: bool = typer.Option(False, "--json", help="JSON on stdout."),
+    rev: str = typer.Argument("HEAD", help="Git revision to compare with."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
     project: Path = _PROJECT,
 ) -> None:
-    """Metrics changed between pipeline.lock at REV and the working copy."""
+    """List the metrics that changed between pipeline.lock at REV and the working copy."""
     _diff_cmd("metrics", rev, as_json, project)
 
 
 def register(app: typer.Typer) -> None:
-    """Add the engine commands to ``app``."""
-    app.command("init")(init_cmd)
-    app.command("run")(run_cmd)
-    app.command("status")(status_cmd)
-    app.command("dag")(dag_cmd)
-    app.command("show")(show_cmd)
-    app.command("gc")(gc_cmd)
+    """Add the engine commands to ``app`` (and the one-line usage errors of the whole CLI)."""
+    install(app)
+    for name, fn in (
+        ("init", init_cmd),
+        ("run", run_cmd),
+        ("status", status_cmd),
+        ("dag", dag_cmd),
+        ("show", show_cmd),
+        ("gc", gc_cmd),
+    ):
+        app.command(name, help=help_text(fn.__doc__))(fn)
     app.add_typer(params_app, name="params")
     app.add_typer(metrics_app, name="metrics")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import shutil
 import sys
@@ -13,9 +14,22 @@ from typing import Annotated, Any
 
 import typer
 
+from strapcal.cli._common import PROJECT_HELP, help_text
+
 __all__ = ["register"]
 
 FORMATS = ("csv", "parquet", "imucal", "imu_tk", "ulog")
+TIME_UNITS = ("s", "ms", "us", "ns", "index")
+
+_IMPORT_DOC = """Import a raw recording as datasets/UNIT/SESSION/ (samples.parquet + session.yaml).
+
+The recording is checked (columns, units, sample rate, protocol) before anything is
+written; the session folder appears whole or not at all.
+
+Examples:
+$ strapcal import rec.csv --format csv --unit imu-1 --session tilt-01 --protocol paper_tilt_sweep
+$ strapcal import log.ulg --format ulog --unit px4-1 --session bench
+"""
 
 
 def _project_protocols(project: Path) -> dict[str, bytes]:
@@ -85,11 +99,34 @@ def _import(
     ]
     if misplaced:
         raise ConfigError(f"{', '.join(misplaced)} does not apply to --format {fmt}")
+    if time_unit not in TIME_UNITS:
+        raise ConfigError(
+            f"--time-unit: unknown time unit {time_unit!r}; use one of {', '.join(TIME_UNITS)}"
+        )
+    for opt, val in (
+        ("--sample-rate", sample_rate),
+        ("--temperature-setpoint", temperature_setpoint),
+    ):
+        if val is not None and not math.isfinite(val):
+            raise ConfigError(f"{opt} {val!r} is not a finite number")
+    if sample_rate is not None and not sample_rate > 0:
+        raise ConfigError(f"--sample-rate {sample_rate!r}: give a positive rate in Hz")
+    if date is not None:
+        try:
+            _dt.date.fromisoformat(date)
+        except ValueError:
+            raise ConfigError(
+                f"--date {date!r} is not an ISO 8601 date (e.g. 2026-12-12)"
+            ) from None
+    _check_project(project, create=True)
     target = project / "datasets" / unit / session
     if target.exists() and not force:
         raise ConfigError(f"{target}: session already exists; use --force to replace it")
-    if not src.is_file():
-        raise InputError(f"{src}: no such file")
+    for opt, path in (("", src), ("--gyro-file ", gyro_file), ("--sections ", sections)):
+        if path is not None and path.is_dir():
+            raise InputError(f"{opt}{path}: is a directory; give the recording file inside it")
+        if path is not None and not path.is_file():
+            raise InputError(f"{opt}{path}: no such file; check the path")
     model = SENSOR_MODELS.get(sensor_model or "")
     acc_u = acc_unit or (model.acc.raw_unit if model else None)
     gyr_u = gyr_unit or (model.gyr.raw_unit if model else None)
@@ -198,6 +235,21 @@ def _import(
     return target, result, list(result.warnings)
 
 
+def _check_project(project: Path, *, create: bool = False) -> None:
+    """``--project`` must name an existing folder (with ``create``: or a new one in an existing
+    folder), so that a mistyped path does not create a whole new tree."""
+    from strapcal.errors import ConfigError
+
+    if create and not project.exists() and project.absolute().parent.is_dir():
+        return
+    if not project.is_dir():
+        what = "is not a folder" if project.exists() else "does not exist"
+        raise ConfigError(
+            f"--project {project}: {what}; give an existing project folder "
+            "(create one with 'strapcal init DIR')"
+        )
+
+
 def _write_atomic(target: Path, files: dict[str, bytes], *, force: bool) -> None:
     """Write ``files`` into a hidden sibling folder, fsync, then rename it to ``target``."""
     unit_dir = target.parent
@@ -239,6 +291,7 @@ def list_units(project: Path) -> list[dict[str, Any]]:
     from strapcal.datasets import SAMPLES_FILE, SESSION_FILE, parse_session_yaml, scan_datasets
     from strapcal.errors import InputError
 
+    _check_project(project)
     units: dict[str, list[dict[str, Any]]] = {}
     for unit, session, path in scan_datasets(project / "datasets"):
         meta = parse_session_yaml(
@@ -275,48 +328,75 @@ def list_units(project: Path) -> list[dict[str, Any]]:
 def register(app: typer.Typer) -> None:
     """Add ``import`` and ``units`` to the CLI."""
 
-    @app.command("import")
+    @app.command("import", help=help_text(_IMPORT_DOC))
     def import_cmd(
         src: Annotated[Path, typer.Argument(help="The raw file (accelerometer file for imu_tk).")],
         fmt: Annotated[
-            str, typer.Option("--format", help="csv | parquet | imucal | imu_tk | ulog")
+            str,
+            typer.Option("--format", help="Input format: csv, parquet, imucal, imu_tk or ulog."),
         ],
         unit: Annotated[str, typer.Option("--unit", help="Unit id (folder name).")],
         session: Annotated[str, typer.Option("--session", help="Session id (folder name).")],
         mapping: Annotated[
-            str | None, typer.Option(help="Column mapping target=column,... (csv/parquet).")
+            str | None,
+            typer.Option(
+                help="Column mapping target=column,... e.g. t=time,acc_x=ax (csv/parquet)."
+            ),
         ] = None,
-        time_unit: Annotated[str, typer.Option(help="s | ms | us | ns | index")] = "s",
-        sample_rate: Annotated[float | None, typer.Option(help="Declared sample rate, Hz.")] = None,
+        time_unit: Annotated[
+            str, typer.Option(help="Unit of the time column: s, ms, us, ns, or index (row number).")
+        ] = "s",
+        sample_rate: Annotated[
+            float | None, typer.Option(help="Declared sample rate, Hz (checked against t).")
+        ] = None,
         sensor_model: Annotated[
-            str | None, typer.Option(help="Shipped model or free name.")
+            str | None,
+            typer.Option(
+                help="Shipped sensor model (e.g. adxl202_adxrs150, mpu6050) or a free name."
+            ),
         ] = None,
         acc_unit: Annotated[
-            str | None, typer.Option(help="duty_cycle | V | counts | m/s^2 | g")
+            str | None,
+            typer.Option(help="Raw accelerometer unit: duty_cycle, V, counts, m/s^2 or g."),
         ] = None,
-        gyr_unit: Annotated[str | None, typer.Option(help="V | counts | deg/s | rad/s")] = None,
+        gyr_unit: Annotated[
+            str | None, typer.Option(help="Raw gyro unit: V, counts, deg/s or rad/s.")
+        ] = None,
         protocol: Annotated[
             str | None, typer.Option(help="Protocol name, or a protocol .yaml file to copy.")
         ] = None,
-        operator: Annotated[str | None, typer.Option()] = None,
-        notes: Annotated[str | None, typer.Option()] = None,
+        operator: Annotated[
+            str | None, typer.Option(help="Who recorded it (kept in session.yaml).")
+        ] = None,
+        notes: Annotated[str | None, typer.Option(help="Free notes kept in session.yaml.")] = None,
         date: Annotated[
             str | None, typer.Option(help="ISO date of the recording (default today).")
         ] = None,
-        temperature_setpoint: Annotated[float | None, typer.Option(help="Set-point, degC.")] = None,
-        gyro_file: Annotated[Path | None, typer.Option(help="imu_tk: the gyro file.")] = None,
-        sections: Annotated[
-            Path | None, typer.Option(help="imucal: the section list JSON.")
+        temperature_setpoint: Annotated[
+            float | None, typer.Option(help="Chamber set-point of the session, degC.")
         ] = None,
-        instance: Annotated[int | None, typer.Option(help="ulog: sensor instance.")] = None,
-        allow_extra: Annotated[bool, typer.Option(help="Ignore unmapped columns.")] = False,
-        no_check_rate: Annotated[
-            bool, typer.Option(help="Do not refuse a rate the timestamps contradict.")
+        gyro_file: Annotated[
+            Path | None, typer.Option(help="imu_tk only: the gyro file (SRC is the acc file).")
+        ] = None,
+        sections: Annotated[
+            Path | None, typer.Option(help="imucal only: the section list JSON.")
+        ] = None,
+        instance: Annotated[
+            int | None, typer.Option(help="ulog only: which sensor instance to read.")
+        ] = None,
+        allow_extra: Annotated[
+            bool, typer.Option("--allow-extra", help="Ignore unmapped columns (csv/parquet).")
         ] = False,
-        project: Annotated[Path, typer.Option(help="Project folder.")] = Path("."),
-        force: Annotated[bool, typer.Option(help="Replace an existing session.")] = False,
+        no_check_rate: Annotated[
+            bool,
+            typer.Option("--no-check-rate", help="Accept a rate the timestamps contradict."),
+        ] = False,
+        project: Annotated[Path, typer.Option("--project", "-C", help=PROJECT_HELP)] = Path("."),
+        force: Annotated[
+            bool, typer.Option("--force", help="Replace an existing session.")
+        ] = False,
     ) -> None:
-        """Import a raw recording as datasets/UNIT/SESSION/ (samples.parquet + session.yaml)."""
+        """Import a raw recording (the --help text is ``_IMPORT_DOC``)."""
         from strapcal.cli._common import fail
         from strapcal.errors import StrapcalError
 
@@ -359,8 +439,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command("units")
     def units_cmd(
-        json_out: Annotated[bool, typer.Option("--json", help="JSON on stdout.")] = False,
-        project: Annotated[Path, typer.Option(help="Project folder.")] = Path("."),
+        json_out: Annotated[bool, typer.Option("--json", help="Print JSON on stdout.")] = False,
+        project: Annotated[Path, typer.Option("--project", "-C", help=PROJECT_HELP)] = Path("."),
     ) -> None:
         """List the units in datasets/ and their sessions."""
         from strapcal.cli._common import fail

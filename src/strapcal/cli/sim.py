@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import textwrap
 from pathlib import Path
@@ -10,7 +11,7 @@ from typing import Annotated, Any
 
 import typer
 
-from strapcal.cli._common import fail
+from strapcal.cli._common import fail, help_text
 
 __all__ = ["register"]
 
@@ -46,7 +47,7 @@ def simulate_cmd(
         Path, typer.Argument(help="Datasets folder to write <unit>/<session>/ into.")
     ],
     preset: Annotated[
-        str, typer.Option(help="Simulator preset: paper, consumer_mems, tactical.")
+        str, typer.Option(help="Simulator preset: paper, consumer_mems or tactical.")
     ] = "paper",
     protocol: Annotated[
         list[str] | None,
@@ -58,7 +59,7 @@ def simulate_cmd(
         ),
     ] = None,
     units: Annotated[int, typer.Option(help="Number of units (ids sim-0001, ...).")] = 1,
-    seed: Annotated[int, typer.Option(help="Fleet seed.")] = 7,
+    seed: Annotated[int, typer.Option(help="Fleet seed (same seed, same data).")] = 7,
     sessions: Annotated[
         int, typer.Option(help="Sessions per protocol and temperature (ids get -s<k> when > 1).")
     ] = 1,
@@ -70,7 +71,7 @@ def simulate_cmd(
         typer.Option(help="Comma-separated chamber temperatures, degC: one session each."),
     ] = None,
     mount_error: Annotated[
-        float, typer.Option("--mount-error", help="Rms mount error of each pose, deg.")
+        float, typer.Option("--mount-error", help="RMS mount error of each pose, deg.")
     ] = 0.5,
     no_noise: Annotated[bool, typer.Option("--no-noise", help="Noise-free outputs.")] = False,
     g_sensitivity: Annotated[
@@ -81,7 +82,15 @@ def simulate_cmd(
         bool, typer.Option("--json", help="Print a JSON summary on stdout.")
     ] = False,
 ) -> None:
-    """Simulate a fleet of units and write it in the datasets layout."""
+    """Simulate a fleet of units and write it in the datasets layout.
+
+    Each unit gets true coefficients drawn from the preset; each session folder keeps them in
+    truth.json, so fits can be checked against ground truth.
+
+    Examples:
+    $ strapcal simulate datasets --units 3
+    $ strapcal simulate datasets -p eighteen_position --temperatures 10,25,40 --seed 1
+    """
     from strapcal.errors import StrapcalError
     from strapcal.sim import (
         SimOptions,
@@ -103,8 +112,12 @@ def simulate_cmd(
             fail(f"--units must be >= 1, got {units}")
         if sessions < 1:
             fail(f"--sessions must be >= 1, got {sessions}")
-        if sample_rate is not None and not sample_rate > 0:
-            fail(f"--sample-rate must be > 0, got {sample_rate}")
+        if sample_rate is not None and not (math.isfinite(sample_rate) and sample_rate > 0):
+            fail(f"--sample-rate must be a positive number of Hz, got {sample_rate}")
+        if not (math.isfinite(mount_error) and mount_error >= 0):
+            fail(f"--mount-error must be a non-negative number of degrees, got {mount_error}")
+        if out_dir.exists() and not out_dir.is_dir():
+            fail(f"{out_dir}: is not a folder; give the datasets folder to write into")
         temps = _parse_temperatures(temperatures)
         options = SimOptions(
             noise=not no_noise, mount_error_deg=mount_error, g_sensitivity=g_sensitivity
@@ -150,7 +163,7 @@ def simulate_cmd(
             TimeElapsedColumn(),
             TimeRemainingColumn(),
             console=console,
-            transient=not console.is_terminal,
+            disable=not console.is_terminal,
         ) as progress:
             task = progress.add_task(preset_obj.name, total=len(plan))
             for item in fleet:
@@ -240,5 +253,5 @@ def protocols_show(
 
 def register(app: typer.Typer) -> None:
     """Add ``simulate`` and ``protocols`` to the ``strapcal`` command line."""
-    app.command("simulate")(simulate_cmd)
+    app.command("simulate", help=help_text(simulate_cmd.__doc__))(simulate_cmd)
     app.add_typer(protocols_app, name="protocols")

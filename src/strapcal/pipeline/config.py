@@ -240,8 +240,8 @@ def _build_dataclass(cls: type, raw: Mapping[str, Any], where: str, mark: Mark) 
             raise _err(mark, f"{where}.{name} is required (no default)")
     try:
         return cls(**kwargs)
-    except (ValueError, TypeError) as exc:
-        msg = " ".join(str(exc).split())
+    except (ValueError, TypeError, StrapcalError) as exc:
+        msg = re.sub(r"^[\w.]+ params: ", "", " ".join(str(exc).split()))
         raise _err(mark, f"{where}: {msg}") from None
 
 
@@ -532,7 +532,15 @@ def load_pipeline(root: Path | str) -> Pipeline:
         raise ConfigError(
             f"no {PIPELINE_FILE} in {root} (run 'strapcal init DIR' or pass --project)"
         )
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{PIPELINE_FILE}: not UTF-8 text (byte {exc.start}); save it as UTF-8 YAML "
+            "(or restore it with 'git checkout pipeline.yaml')"
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
     doc = load_yaml(text, filename=PIPELINE_FILE)
     if not isinstance(doc, YMap):
         raise _err((1, 1), "the document must be a mapping with schema, project, units and stages")
