@@ -5,8 +5,12 @@ kinematics); RMSE of every gyro parameter against the bound ``(J^T Sigma^-1 J)^-
 weighted residual model (the fit's own covariance, evaluated at each estimate; median over runs).
 
 Speed: a recording like a real hand-held session (simulator ``consumer_mems`` preset, raw counts,
-100 Hz, ~500 s, 37 poses): in-process compute of segments + accelerometer + gyro fits, and the
-wall time of a one-shot process doing the same from a Parquet file.
+100 Hz, ~500 s, 37 poses): in-process compute of segments + accelerometer + gyro fits, the same
+command's code path in-process (read, segments, fits, JSON document), and the wall time of the
+real one-shot process ``strapcal calibrate FILE --protocol handheld37.yaml --sensor-preset
+mpu6050 --json`` (the console script of this interpreter), median of several runs, with the
+load average sampled before each run. The command's gyro coefficients are checked against the
+simulator's truth (largest ``|value - truth| / se``).
 
 Usage: ``python benchmarks/handheld.py [--quick]``; writes ``benchmarks/results/handheld.json``.
 """
@@ -126,29 +130,6 @@ def accuracy(runs: int) -> dict[str, object]:
     }
 
 
-CHILD = r"""
-import sys, time, json
-t0 = time.perf_counter()
-import numpy as np, polars as pl
-from strapcal import protocols
-from strapcal.sensors import get_sensor_model
-from strapcal.segment.detect import SegmentParams, detect_segments
-from strapcal.fit.handheld import fit_handheld
-from strapcal.models import G0
-samples = pl.read_parquet(sys.argv[1])
-proto = protocols.parse(open(sys.argv[2]).read(), source="p")
-model = get_sensor_model("mpu6050")
-seg = detect_segments(samples, protocol=proto, sample_rate_hz=100.0, sensor_model=model,
-                      acc_raw_unit="counts", gyr_raw_unit="counts", params=SegmentParams()).segments
-st = seg.filter((pl.col("kind") == "static") & pl.col("rejected").is_null()).sort("t_start")
-xa = samples.select(["acc_x", "acc_y", "acc_z"]).to_numpy(); xg = samples.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()
-fit = fit_handheld(t=samples["t"].to_numpy(), f_o=G0 * xa / 16384.0, w_o=xg / 131.0,
-                   static=st.select(["i_start", "i_end"]).to_numpy(), g_local=G0,
-                   saturated=np.any(np.abs(xg) >= 32767, axis=1), acc_fixed={"S_nl_x": 0, "S_nl_y": 0, "S_nl_z": 0})
-print(json.dumps({"poses": fit.n_poses, "converged": fit.converged}))
-"""
-
-
 def _protocol_yaml(n: int) -> str:
     return f"""name: handheld37
 version: 1
@@ -165,21 +146,33 @@ steps:
 """
 
 
+def _command() -> list[str]:
+    """The real ``strapcal`` console script of this interpreter (or its exact equivalent)."""
+    script = Path(sys.executable).with_name("strapcal")
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, "-c", "import sys; from strapcal.cli import main; sys.exit(main())"]
+
+
 def speed(repeats: int) -> dict[str, object]:
+    import os
+    import resource
+
     import polars as pl
 
     from strapcal import protocols
+    from strapcal.cli.calibrate import _calibrate
     from strapcal.models import G0
     from strapcal.segment.detect import SegmentParams, detect_segments
     from strapcal.sensors import get_sensor_model
-    from strapcal.sim import draw_unit, get_preset, simulate_session
+    from strapcal.sim import draw_unit, get_preset, simulate_session, truth_coefficients
 
     text = _protocol_yaml(37)
     proto = protocols.parse(text, source="handheld37")
     unit = draw_unit(get_preset("consumer_mems"), unit="hh-0001", seed=3)
     sim = simulate_session(unit, proto, session="hh", seed=3, sample_rate_hz=100.0)
     samples = sim.samples
-    model = get_sensor_model("mpu6050")
+    model = get_sensor_model(sim.meta.sensor_model)
     times, cpu = [], []
     n_poses = 0
     for _ in range(repeats):
@@ -190,43 +183,69 @@ def speed(repeats: int) -> dict[str, object]:
         st = seg.filter((pl.col("kind") == "static") & pl.col("rejected").is_null()).sort("t_start")
         xa = samples.select(["acc_x", "acc_y", "acc_z"]).to_numpy()
         xg = samples.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()
-        fit = fit_handheld(t=samples["t"].to_numpy(), f_o=G0 * xa / 16384.0, w_o=xg / 131.0,
+        fit = fit_handheld(t=samples["t"].to_numpy(), f_o=G0 * (xa - model.acc.offset) / model.acc.scale,
+                           w_o=(xg - model.gyr.offset) / model.gyr.scale,
                            static=st.select(["i_start", "i_end"]).to_numpy(), g_local=G0,
-                           saturated=np.any(np.abs(xg) >= 32767, axis=1), acc_fixed=SNL)  # fmt: skip
+                           saturated=np.any((xg <= model.gyr.rail_low) | (xg >= model.gyr.rail_high), axis=1),
+                           acc_fixed=SNL)  # fmt: skip
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         n_poses = fit.n_poses
+    truth = truth_coefficients(unit, unit="hh-0001", session="hh", relative_to="nominal")
+    tv = {(r["sensor"], r["parameter"]): r["value"] for r in truth.iter_rows(named=True)}
     with tempfile.TemporaryDirectory() as d:
-        sp, pp, cp = Path(d) / "s.parquet", Path(d) / "p.yaml", Path(d) / "child.py"
-        samples.write_parquet(sp)
+        sp, pp = Path(d) / "handheld.parquet", Path(d) / "handheld37.yaml"
+        samples.drop("step").write_parquet(sp)
         pp.write_text(text)
-        cp.write_text(CHILD)
-        import resource
-
-        walls, child_cpu = [], []
-        for _ in range(3):
+        # the command's own code path in-process: read, segments, fits, JSON document
+        doc_times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            _calibrate(file=sp, gyro_file=None, protocol=str(pp), gyro_protocol="eighteen_rate",
+                       sensor_preset=model.name, raw_units=None, sample_rate=None, gravity=None,
+                       method=None)  # fmt: skip
+            doc_times.append(time.perf_counter() - t0)
+        cmd = [*_command(), "calibrate", str(sp), "--protocol", str(pp),
+               "--sensor-preset", model.name, "--json"]  # fmt: skip
+        walls, child_cpu, loads = [], [], []
+        out = None
+        for _ in range(max(repeats, 3)):
+            loads.append(os.getloadavg()[0])
             t0 = time.perf_counter()
             r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            out = subprocess.run(
-                [sys.executable, str(cp), str(sp), str(pp)],
-                capture_output=True,
-                text=True,
-                check=True,
-            )
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True)
             r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             walls.append(time.perf_counter() - t0)
             child_cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
-        child = json.loads(out.stdout.strip().splitlines()[-1])
+        if out is None:
+            raise RuntimeError("no process run")
+        doc = json.loads(out.stdout)
+    gyr = [c for c in doc["coefficients"] if c["sensor"] == "gyr" and c["method"] == "handheld"]
+    z = [abs(c["value"] - tv[("gyr", c["parameter"])]) / c["se"] for c in gyr if c["se"]]
+    info = doc["residuals"]["gyr"]["handheld"]
     return {
         "samples": samples.height,
         "duration_s": float(samples["t"][-1]),
         "poses_detected": n_poses,
         "compute_s_median": float(np.median(times[1:] if len(times) > 1 else times)),
         "compute_cpu_s_median": float(np.median(cpu[1:] if len(cpu) > 1 else cpu)),
+        "command_in_process_s_median": float(
+            np.median(doc_times[1:] if len(doc_times) > 1 else doc_times)
+        ),
+        "process_command": " ".join(Path(c).name for c in cmd),
+        "process_runs": len(walls),
+        "process_wall_s": walls,
         "process_wall_s_median": float(np.median(walls)),
         "process_cpu_s_median": float(np.median(child_cpu)),
-        "load_average": list(__import__("os").getloadavg()),
-        "child": child,
+        "load_average_1min_during_runs": loads,
+        "load_average": list(os.getloadavg()),
+        "cpu_count": os.cpu_count(),
+        "result": {
+            "gyr_rows": len(gyr),
+            "gyr_converged": info["converged"],
+            "gyr_rank": info["rank"],
+            "gyr_max_abs_z_vs_truth": float(max(z)) if z else None,
+        },
     }
 
 
@@ -247,7 +266,9 @@ def main() -> None:
         f"speed: {sp['samples']} samples, {sp['duration_s']:.0f} s, {sp['poses_detected']} poses: "  # type: ignore[index]
         f"compute {sp['compute_s_median']:.3f} s wall / {sp['compute_cpu_s_median']:.3f} s cpu (target 0.25), "
         f"process {sp['process_wall_s_median']:.2f} s wall / {sp['process_cpu_s_median']:.2f} s cpu "
-        f"(target 1.4), load average {sp['load_average'][0]:.1f}"
+        f"(target 1.4, median of {sp['process_runs']}), in-process command "
+        f"{sp['command_in_process_s_median']:.3f} s, load average {sp['load_average'][0]:.1f} "
+        f"on {sp['cpu_count']} cores; gyro max |z| vs truth {sp['result']['gyr_max_abs_z_vs_truth']:.2f}"
     )  # type: ignore[index]
     out = Path(__file__).resolve().parent / "results"
     out.mkdir(exist_ok=True)

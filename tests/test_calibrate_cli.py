@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import polars as pl
@@ -188,3 +189,145 @@ def test_calibrate_errors_are_one_line(tmp_path):
     assert res.exit_code != 0 and "missing columns" in res.stderr
     res = _run(few, "--protocol", "eighteen_position", "--raw-units", "acc=counts,gyr=deg/s")
     assert res.exit_code != 0 and "--sensor-preset" in res.stderr
+
+
+# --------------------------------------------------------------------------- no rate table
+
+FERRARIS = (
+    Path(__file__).resolve().parents[1].parent / "shared" / "data" / "imucal_ferraris_session"
+)
+FERRARIS_FS = 102.4
+
+
+@pytest.fixture(scope="module")
+def handheld_counts(tmp_path_factory):
+    """A simulated hand-held session of a consumer MEMS unit in raw counts, and its unit."""
+    from strapcal.sim import draw_unit, get_preset, simulate_session
+
+    unit = draw_unit(get_preset("consumer_mems"), unit="imu-1", seed=5)
+    sim = simulate_session(
+        unit, get_protocol("handheld"), session="s1", seed=5, sample_rate_hz=100.0
+    )
+    path = tmp_path_factory.mktemp("hh") / "handheld.parquet"
+    sim.samples.drop("step").write_parquet(path)
+    return path, unit, sim.meta.sensor_model
+
+
+def test_handheld_counts_match_simulator_truth(handheld_counts):
+    from strapcal.sim import truth_coefficients
+
+    path, unit, sensor_model = handheld_counts
+    res = _run(path, "--protocol", "handheld", "--sensor-preset", sensor_model, "--json")
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert set(doc) == {"coefficients", "segments", "residuals"}
+    assert {(c["sensor"], c["method"]) for c in doc["coefficients"]} == {
+        ("acc", "handheld"),
+        ("gyr", "handheld"),
+    }
+    # truth re-expressed for the nominal conversion of the preset, as the fit defines it
+    truth = truth_coefficients(unit, unit="imu-1", session="s1", relative_to="nominal")
+    tv = {(r["sensor"], r["parameter"]): r["value"] for r in truth.iter_rows(named=True)}
+    got = {(c["sensor"], c["parameter"]): c for c in doc["coefficients"]}
+    for p in GYR_PARAMS:
+        c = got[("gyr", p)]
+        assert c["observable"] and abs(c["value"] - tv[("gyr", p)]) < 5 * c["se"], (p, c, tv)
+    for p in ACC_PARAMS[:9]:
+        c = got[("acc", p)]
+        # the simulated unit's bias hysteresis is outside Eq. (14): allow it on the biases
+        slack = abs(tv[("acc", f"{p}_hyst")]) if p.startswith("b_") else 0.0
+        assert abs(c["value"] - tv[("acc", p)]) < 5 * c["se"] + slack, (p, c, tv[("acc", p)])
+    assert all(got[("acc", f"S_nl_{a}")]["value"] == 0.0 for a in "xyz")  # held, not fitted
+    gyr = doc["residuals"]["gyr"]["handheld"]
+    assert gyr["converged"] and gyr["rank"] == 9 and gyr["rms_after"] < 0.5
+    static = [s for s in doc["segments"] if s["kind"] == "static" and s["rejected"] is None]
+    assert len(static) >= 12
+    norms = np.linalg.norm([s["calibrated_mean"] for s in static], axis=1)
+    np.testing.assert_allclose(norms, G0, atol=0.01)
+
+
+def test_handheld_errors_are_one_line(handheld_counts, tmp_path):
+    path, _, sensor_model = handheld_counts
+    # the first six poses only: too few for the gyro fit
+    short = tmp_path / "short.parquet"
+    pl.read_parquet(path).filter(pl.col("t") < 30.0).write_parquet(short)
+    res = _run(short, "--protocol", "handheld", "--sensor-preset", sensor_model, "--json")
+    assert res.exit_code != 0 and "at least 9" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    res = _run(path, "--protocol", "handheld", "--method", "ferraris", "--json")
+    assert res.exit_code != 0 and "--protocol ferraris" in res.stderr, res.stderr
+
+
+def _ferraris_csv() -> Path:
+    csv = FERRARIS / "example_ferraris_session.csv"
+    if not csv.exists():
+        pytest.skip(
+            "Ferraris recording not found: ../shared/data/imucal_ferraris_session is only present "
+            "beside a development checkout"
+        )
+    return csv
+
+
+def test_real_ferraris_session_with_index_column():
+    """The real imucal recording (n_samples index, SI units) timed by --sample-rate."""
+    from strapcal.fit.ferraris import fit_ferraris
+
+    csv = _ferraris_csv()
+    res = _run(csv, "--protocol", "ferraris", "--sample-rate", FERRARIS_FS, "--json")
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    got = {(c["sensor"], c["parameter"]): c for c in doc["coefficients"]}
+    assert {c["method"] for c in doc["coefficients"]} == {"ferraris"}
+    # independent reference: the same closed form on the hand-annotated sections of the file
+    raw = pl.read_csv(csv)
+    sections = {
+        k: (int(v["start"]), int(v["end"]))
+        for k, v in json.loads(
+            (FERRARIS / "example_ferraris_session_list.json").read_text()
+        ).items()
+    }
+    ref = fit_ferraris(
+        acc=raw.select([f"acc_{a}" for a in "xyz"]).to_numpy(),
+        gyr=raw.select([f"gyr_{a}" for a in "xyz"]).to_numpy(),
+        sections=sections,
+        sample_rate_hz=FERRARIS_FS,
+    )
+    # detected segments are longer than the conservative annotations: agreement to a few
+    # tenths of a per cent of scale, mrad of angle, hundredths of deg/s of gyro bias
+    tol = {"phi": 3e-3, "theta": 3e-3, "dS": 3e-3, "b": 0.05}
+    for sensor, names, vals in (
+        ("acc", ACC_PARAMS[:9], ref.acc_params),
+        ("gyr", GYR_PARAMS, ref.gyr_params),
+    ):
+        for j, p in enumerate(names):
+            c = got[(sensor, p)]
+            assert c["observable"], p
+            assert abs(c["value"] - vals[j]) < tol[p.split("_")[0]], (sensor, p, c, vals[j])
+    assert all(got[("acc", f"S_nl_{a}")]["value"] is None for a in "xyz")
+    static = [s for s in doc["segments"] if s["kind"] == "static" and s["rejected"] is None]
+    norms = np.linalg.norm([s["calibrated_mean"] for s in static], axis=1)
+    np.testing.assert_allclose(norms, 9.81, atol=0.03)
+
+
+def test_real_ferraris_wrong_sample_rate_is_named(tmp_path):
+    csv = _ferraris_csv()
+    timed = tmp_path / "ferraris_t.csv"
+    raw = pl.read_csv(csv)
+    raw.with_columns((pl.col("n_samples") / FERRARIS_FS).alias("t")).drop("n_samples").write_csv(
+        timed
+    )
+    res = _run(timed, "--protocol", "ferraris", "--sample-rate", 2 * FERRARIS_FS, "--json")
+    assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
+    assert "expected -360" in res.stderr and "102.4 Hz rather than 204.8 Hz" in res.stderr, (
+        res.stderr
+    )
+    res = _run(csv, "--protocol", "ferraris", "--json")
+    assert res.exit_code != 0 and "--sample-rate" in res.stderr and "n_samples" in res.stderr
+
+
+def test_help_summaries_keep_their_units():
+    """Bracketed units are rich markup: the one-line summaries must not lose them."""
+    res = CliRunner().invoke(app, ["--help"], env={"COLUMNS": "200", "NO_COLOR": "1"})
+    assert res.exit_code == 0, res.output
+    line = next(ln for ln in res.stdout.splitlines() if " apply " in ln)
+    assert "calibrated acc in m/s^2 and gyr in deg/s" in line, line

@@ -45,7 +45,7 @@ def apply_cmd(
     gyr_unit: Annotated[str | None, typer.Option(help="raw gyro unit of RAW")] = None,
     sensor_model: Annotated[str | None, typer.Option(help="sensor model of RAW")] = None,
 ) -> None:
-    """Apply a calibration to raw samples: calibrated acc [m/s^2] and gyr [deg/s]."""
+    """Apply a calibration to raw samples: calibrated acc in m/s^2 and gyr in deg/s."""
     from strapcal.apply import apply_calibration
     from strapcal.calfile import read_calibration
     from strapcal.datasets import parse_session_yaml
