@@ -8,11 +8,14 @@ Registry
     both sources.
 
 Audit
-    Per unit, the latest calibration (by date, then session id) is compared with
+    Per unit and coefficient (sensor, method, parameter), the latest calibration (by date, then
+    session id) is compared with
 
-    - its own history: ``z = (latest - mean(history)) / sqrt(se_latest^2 + s_hist^2 / m)``, where
-      ``s_hist`` is the larger of the history's scatter and its stated errors, with ``m`` earlier
-      sessions;
+    - its own history at the same temperature: the ``m`` earlier sessions whose calibration
+      temperature is within ``history_temp_tol_c`` of the latest one (temperature dependence is
+      the temperature model's business, not drift),
+      ``z = (latest - mean(history)) / sqrt(se_latest^2 + s_hist^2 / m)``, where ``s_hist`` is the
+      larger of the history's scatter and its stated errors;
     - its own temperature model at the latest session's temperature, when a model exists:
       ``z = (latest - model(T)) / sqrt(se_latest^2 + se_model(T)^2)``;
 
@@ -152,17 +155,21 @@ class AuditParams:
     ``k``: sigma threshold of the history and thermal checks (default 2.576: a 1 % two-sided
     false-alarm rate per check on a unit that has not drifted); ``robust_k``: robust z threshold
     of the fleet check; ``abs_limits``: parameter name to the largest allowed ``|value|``;
-    ``methods``: which coefficient methods to audit.
+    ``methods``: which coefficient methods to audit; ``history_temp_tol_c``: earlier sessions
+    count as history only when calibrated within this many degrees of the latest one.
     """
 
     k: float = 2.576
     robust_k: float = 3.5
     abs_limits: Mapping[str, float] = field(default_factory=dict)
     methods: tuple[str, ...] = ("triad_lm", "axis_linear")
+    history_temp_tol_c: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.k > 0 or not self.robust_k > 0:
             raise ValueError("audit thresholds k and robust_k must be positive")
+        if not self.history_temp_tol_c >= 0:
+            raise ValueError("history_temp_tol_c must be non-negative")
 
 
 def _row(
@@ -204,10 +211,20 @@ def audit_fleet(
     reg = registry.filter(pl.col("method").is_in(list(p.methods)) & pl.col("value").is_not_null())
     if reg.height == 0:
         return pl.DataFrame(schema=AUDIT)
-    order = reg.select("unit", "date", "session").unique().sort("unit", "date", "session")
-    latest_session = order.group_by("unit", maintain_order=True).agg(pl.col("session").last())
-    latest = reg.join(latest_session, on=["unit", "session"], how="inner")
-    history = reg.join(latest_session, on=["unit", "session"], how="anti")
+    by = ["unit", "sensor", "method", "parameter"]
+    ranked = reg.sort(*by, "date", "session").with_columns(
+        (pl.int_range(pl.len()).over(by) == pl.len().over(by) - 1).alias("_latest")
+    )
+    latest = ranked.filter(pl.col("_latest")).drop("_latest")
+    history = (
+        ranked.filter(~pl.col("_latest"))
+        .drop("_latest")
+        .join(latest.select(*by, pl.col("temp_c").alias("_t_latest")), on=by, how="left")
+        .filter(
+            (pl.col("temp_c").is_null() & pl.col("_t_latest").is_null())
+            | ((pl.col("temp_c") - pl.col("_t_latest")).abs() <= p.history_temp_tol_c)
+        )
+    )
     hist_stats = history.group_by("unit", "sensor", "method", "parameter").agg(
         pl.col("value").mean().alias("h_mean"),
         pl.col("value").std().alias("h_std"),

@@ -323,7 +323,7 @@ def fit_thermal_model(
         df = df.with_columns(pl.lit(None, dtype=pl.String).alias("direction"))
     if "uom" not in df.columns:
         df = df.with_columns(pl.lit("", dtype=pl.String).alias("uom"))
-    n_temps = df["temp_c"].round(3).n_unique() if df.height else 0
+    n_temps = df["temp_c"].round(1).n_unique() if df.height else 0
     if n_temps < 2:
         raise FitError(
             f"temperature model for unit {unit!r}: data at {n_temps} temperature(s) only; "

@@ -14,7 +14,7 @@ from typing import Any
 
 import typer
 
-from strapcal.cli._common import fail
+from strapcal.cli._common import PROJECT_HELP, check_lock, fail, help_text, os_error
 
 __all__ = ["register"]
 
@@ -51,6 +51,28 @@ class _Missing(Exception):
     pass
 
 
+def _check_choice(frame: Any, column: str, value: str | None, option: str) -> None:
+    """Refuse a filter value the registry does not hold (instead of printing nothing)."""
+    if value is None or column not in frame.columns:
+        return
+    known = sorted({str(v) for v in frame[column].drop_nulls().to_list()})
+    if value not in known:
+        shown = ", ".join(known[:12]) + (", ..." if len(known) > 12 else "")
+        fail(f"{option} {value!r}: not in the registry (it has: {shown or 'none'})")
+
+
+def _audit_params(project: Path | None) -> Any:
+    """The params of the project's ``fleet.audit`` stage (the defaults when it has none)."""
+    from strapcal import api
+    from strapcal.audit import AuditParams
+
+    pipe = api.load_project(project=project)
+    for decl in pipe.stages.values():
+        if decl.uses == "fleet.audit":
+            return decl.params
+    return AuditParams()
+
+
 def _errors() -> tuple[type[BaseException], ...]:
     from strapcal.errors import StrapcalError
 
@@ -83,17 +105,33 @@ def registry_cmd(
     ),
     method: str | None = typer.Option(None, "--method", help="Only this method (e.g. triad_lm)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON rows on stdout."),
-    project: Path | None = typer.Option(
-        None, "--project", help="Project folder (default: current)."
-    ),
+    project: Path | None = typer.Option(None, "--project", "-C", help=PROJECT_HELP),
 ) -> None:
-    """Query the fleet registry: every calibration of every unit, with its provenance."""
+    """Query the fleet registry: every calibration of every unit, with its provenance.
+
+    Reads the cached output of the project's fleet.registry stage (run 'strapcal run' first).
+
+    Examples:
+    $ strapcal registry --unit sim-0001 --param b_x
+    $ strapcal registry --method triad_lm --since 2026-01-01 --json
+    """
+    import datetime as _dt
+
     from strapcal.audit import query_registry
 
+    if since is not None:
+        try:
+            _dt.date.fromisoformat(since)
+        except ValueError:
+            fail(f"--since {since!r} is not an ISO 8601 date (e.g. 2026-12-12)")
+    check_lock(project)
     try:
         reg = _outputs(project, "fleet.registry", "registry")
     except _errors() as exc:
         fail(str(exc))
+    _check_choice(reg, "unit", unit, "--unit")
+    _check_choice(reg, "method", method, "--method")
+    _check_choice(reg, "parameter", param, "--param")
     _print_frame(
         query_registry(reg, unit=unit, parameter=param, since=since, method=method), as_json
     )
@@ -101,11 +139,16 @@ def registry_cmd(
 
 def audit_cmd(
     unit: str | None = typer.Option(None, "--unit", help="Only this unit."),
-    k: float = typer.Option(
-        2.576, "--k", help="Sigma threshold of the history and thermal checks."
+    k: float | None = typer.Option(
+        None,
+        "--k",
+        help="Sigma threshold of the history and thermal checks (default: the project's "
+        "fleet.audit params, else 2.576).",
     ),
-    robust_k: float = typer.Option(
-        3.5, "--robust-k", help="Robust z threshold of the fleet check."
+    robust_k: float | None = typer.Option(
+        None,
+        "--robust-k",
+        help="Robust z threshold of the fleet check (default: the project's, else 3.5).",
     ),
     temperature: float | None = typer.Option(
         None,
@@ -114,18 +157,31 @@ def audit_cmd(
     ),
     flagged_only: bool = typer.Option(False, "--flagged", help="Only flagged rows."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON rows on stdout."),
-    project: Path | None = typer.Option(
-        None, "--project", help="Project folder (default: current)."
-    ),
+    project: Path | None = typer.Option(None, "--project", "-C", help=PROJECT_HELP),
 ) -> None:
-    """Flag units whose latest calibration drifted from their history, model or fleet."""
+    """Flag units whose latest calibration drifted from their history, model or fleet.
+
+    Thresholds, absolute limits, methods and the history temperature tolerance default to the
+    params of the project's fleet.audit stage; --k and --robust-k override them.
+    """
     import polars as pl
 
     from strapcal.audit import AuditParams, audit_fleet
     from strapcal.thermal import models_from_frame
 
+    check_lock(project)
     try:
-        params = AuditParams(k=k, robust_k=robust_k)
+        base = _audit_params(project)
+    except _errors() as exc:
+        fail(str(exc))
+    try:
+        params = AuditParams(
+            k=base.k if k is None else k,
+            robust_k=base.robust_k if robust_k is None else robust_k,
+            abs_limits=dict(base.abs_limits),
+            methods=tuple(base.methods),
+            history_temp_tol_c=base.history_temp_tol_c,
+        )
     except ValueError as exc:
         fail(f"--k/--robust-k: {exc}")
     try:
@@ -136,6 +192,7 @@ def audit_cmd(
             models = {}
     except _errors() as exc:
         fail(str(exc))
+    _check_choice(reg, "unit", unit, "--unit")
     result = audit_fleet(reg, params=params, thermal=models, temp_c=temperature)
     if unit is not None:
         result = result.filter(pl.col("unit") == unit)
@@ -157,21 +214,29 @@ def export_thermal_cmd(
     output: Path | None = typer.Option(
         None, "-o", "--output", help="Write here instead of stdout."
     ),
-    project: Path | None = typer.Option(
-        None, "--project", help="Project folder (default: current)."
-    ),
+    project: Path | None = typer.Option(None, "--project", "-C", help=PROJECT_HELP),
 ) -> None:
-    """Export a unit's bias temperature model as autopilot parameters."""
+    """Export a unit's bias temperature model as autopilot parameters.
+
+    Examples:
+    $ strapcal export-thermal sim-0001 --format px4 -o sim-0001.params
+    $ strapcal export-thermal sim-0001 --format ardupilot --instance 2
+    """
     from strapcal.autopilot import ardupilot_params, px4_params
     from strapcal.thermal import models_from_frame
 
     if fmt not in ("px4", "ardupilot"):
         fail(f"--format {fmt!r}: use px4 or ardupilot")
+    if output is not None and output.is_dir():
+        fail(f"--output {output}: is a directory; give a file name")
+    check_lock(project)
     try:
         models = models_from_frame(_outputs(project, "thermal.fit", "thermal"))
         if unit not in models:
             raise _Missing(
-                f"unit {unit!r} has no temperature model (units with one: {', '.join(sorted(models)) or 'none'})"
+                f"unit {unit!r} has no temperature model (units with one: "
+                f"{', '.join(sorted(models)) or 'none'}); it needs sessions at several "
+                "temperatures (--temperature-setpoint) and a 'strapcal run' of the thermal stage"
             )
         model = models[unit]
         if fmt == "px4":
@@ -185,12 +250,15 @@ def export_thermal_cmd(
         return
     from strapcal.pipeline.store import atomic_write_bytes
 
-    atomic_write_bytes(output, text.encode())
+    try:
+        atomic_write_bytes(output, text.encode())
+    except OSError as exc:
+        fail(f"--output: {os_error(exc, fallback=output)}", code=1)
     print(f"wrote {output}", file=sys.stderr)
 
 
 def register(app: typer.Typer) -> None:
     """Add the fleet commands to ``app``."""
-    app.command("registry")(registry_cmd)
-    app.command("audit")(audit_cmd)
-    app.command("export-thermal")(export_thermal_cmd)
+    app.command("registry", help=help_text(registry_cmd.__doc__))(registry_cmd)
+    app.command("audit", help=help_text(audit_cmd.__doc__))(audit_cmd)
+    app.command("export-thermal", help=help_text(export_thermal_cmd.__doc__))(export_thermal_cmd)

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import polars as pl
 
 from strapcal.audit import AUDIT, REGISTRY, AuditParams, audit_fleet, build_registry
-from strapcal.errors import FitError
+from strapcal.errors import FitError, InputError
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS, SESSIONS
 from strapcal.thermal import THERMAL, ThermalModel, fit_thermal_model, models_from_frame
@@ -59,6 +59,27 @@ def _stack_coefficients(ctx: StageContext, roles: tuple[str, ...]) -> pl.DataFra
     return pl.concat(frames) if frames else pl.DataFrame(schema=COEFFICIENTS)
 
 
+def _check_one_sensor_model(unit: str, coeffs: pl.DataFrame, sessions: pl.DataFrame) -> None:
+    """Refuse a temperature model over sessions recorded with different sensor models."""
+    used = (
+        sessions.filter(pl.col("session").is_in(coeffs["session"].unique().to_list()))
+        .select("session", "sensor_model")
+        .unique()
+        .sort("session")
+    )
+    models = sorted({str(m) for m in used["sensor_model"].to_list()})
+    if len(models) > 1:
+        examples = []
+        for m in models:
+            first = used.filter(pl.col("sensor_model") == m)["session"][0]
+            examples.append(f"{m} (session {first})")
+        raise InputError(
+            f"thermal.fit: unit {unit!r} has sessions from {len(models)} sensor models: "
+            f"{', '.join(examples)}; a temperature model needs one sensor model: give the "
+            "sessions of a different sensor their own unit id"
+        )
+
+
 @stage(
     "thermal.fit",
     params=ThermalParams,
@@ -68,15 +89,23 @@ def _stack_coefficients(ctx: StageContext, roles: tuple[str, ...]) -> pl.DataFra
     modules=("strapcal.thermal",),
 )
 def thermal_fit(ctx: StageContext, params: ThermalParams) -> dict[str, pl.DataFrame]:
-    """Fit each coefficient of the unit against temperature across its sessions."""
+    """Fit each coefficient of the unit against temperature across its sessions.
+
+    One temperature gives a ``no_model`` status row (the calibrations stay valid); sessions
+    outside ``rated_range_c`` are left out and named in the status reason; sessions of two
+    sensor models in one unit raise :class:`~strapcal.errors.InputError`.
+    """
     unit = ctx.unit or ""
     coeffs = _stack_coefficients(ctx, _COEFF_ROLES).filter(
         pl.col("method").is_in(list(params.methods))
     )
+    _check_one_sensor_model(unit, coeffs, ctx.table("sessions"))
     lo, hi = params.rated_range_c
     outside = coeffs.filter((pl.col("temp_c") < lo) | (pl.col("temp_c") > hi))
     coeffs = coeffs.filter(pl.col("temp_c").is_between(lo, hi))
-    temps = coeffs["temp_c"].drop_nulls().round(3).unique().sort()
+    # calibration temperatures of the acc and gyr sessions at one chamber set-point differ by
+    # the temperature channel's noise: count them at 0.1 C resolution
+    temps = coeffs["temp_c"].drop_nulls().round(1).unique().sort()
     note = ""
     if outside.height:
         bad = sorted(set(outside["session"].to_list()))
@@ -152,9 +181,10 @@ class AuditStageParams:
     robust_k: float = 3.5
     abs_limits: Mapping[str, float] = field(default_factory=dict)
     methods: tuple[str, ...] = ("triad_lm", "axis_linear")
+    history_temp_tol_c: float = 2.0
 
     def __post_init__(self) -> None:
-        AuditParams(k=self.k, robust_k=self.robust_k)
+        AuditParams(k=self.k, robust_k=self.robust_k, history_temp_tol_c=self.history_temp_tol_c)
 
 
 @stage(
@@ -179,6 +209,7 @@ def fleet_audit(ctx: StageContext, params: AuditStageParams) -> dict[str, pl.Dat
             robust_k=params.robust_k,
             abs_limits=dict(params.abs_limits),
             methods=params.methods,
+            history_temp_tol_c=params.history_temp_tol_c,
         ),
         thermal=models,
     )

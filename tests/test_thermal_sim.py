@@ -1,0 +1,206 @@
+"""Temperature model and drift audit on simulated units, through the real stages.
+
+The simulation drivers live in ``benchmarks/thermal_sim.py`` (the full Monte Carlo); these tests
+run a few seeded units of it. Truth is the simulator's temperature polynomials mapped to the
+nominal per-axis conversion the fit uses (see the benchmark's docstring).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import polars as pl
+import pytest
+
+from strapcal.audit import flagged_units
+from strapcal.errors import InputError
+from strapcal.models import ACC_PARAMS
+
+
+def _load() -> ModuleType:
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "thermal_sim.py"
+    spec = importlib.util.spec_from_file_location("strapcal_bench_thermal_sim", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+ts = _load()
+
+
+@pytest.fixture(scope="module")
+def trials() -> list[dict[str, object]]:
+    # one unit of each true order (0, 1, 2) of the biases and scale factors
+    return [r for order in (0, 1, 2) for r in ts.thermal_trial(seed=300 + order, order=order)]
+
+
+def test_truth_polynomials_follow_the_simulator() -> None:
+    truth = ts.controlled_truth(unit="th-x", seed=1, order=2)
+    polys = ts.nominal_truth_polynomials(truth)
+    for temp in (-20.0, 10.0, 70.0):
+        direct = ts.nominal_params(truth, temp)
+        for i, name in enumerate(ACC_PARAMS):
+            value = np.polynomial.polynomial.polyval(temp - truth.t_ref_c, polys[name])
+            assert value == pytest.approx(direct[i], rel=1e-9, abs=1e-12)
+    assert ts.true_order(polys["b_x"]) == 2
+    assert ts.true_order(polys["theta_xy"]) == 0
+    flat = ts.controlled_truth(unit="th-x", seed=1, order=1)
+    assert ts.true_order(ts.nominal_truth_polynomials(flat)["dS_y"]) == 1
+
+
+def test_every_accelerometer_parameter_gets_a_model(trials: list[dict[str, object]]) -> None:
+    seen = {(r["seed"], r["parameter"]) for r in trials}
+    assert seen == {(300 + o, p) for o in (0, 1, 2) for p in ACC_PARAMS}
+
+
+def test_chosen_order_equals_the_true_order(trials: list[dict[str, object]]) -> None:
+    hits = sum(r["order"] == r["true_order"] for r in trials)
+    assert hits / len(trials) >= 0.9, [
+        (r["seed"], r["parameter"], r["order"], r["true_order"])
+        for r in trials
+        if r["order"] != r["true_order"]
+    ]
+    # the true order is really exercised: biases and scales of the order-2 unit are order 2
+    order2 = [r for r in trials if r["seed"] == 302 and r["parameter"] in ts.THERMAL_PARAMS]
+    assert all(r["true_order"] == 2 for r in order2)
+
+
+def test_coefficients_recovered_within_stated_uncertainty(
+    trials: list[dict[str, object]],
+) -> None:
+    zs = np.array(
+        [abs(z) for r in trials if r["order"] >= r["true_order"] for z in r["z"]]  # type: ignore[attr-defined]
+    )
+    assert zs.size >= 50
+    # 95 % intervals: coverage near 95 % (binomial spread on ~60 coefficients), no gross miss
+    assert np.mean(zs <= 1.96) >= 0.85
+    assert zs.max() < 4.5
+    # the linear and quadratic bias coefficients of the order-2 unit, one by one
+    for r in trials:
+        if r["seed"] == 302 and str(r["parameter"]).startswith("b_"):
+            assert len(r["z"]) == 3 and max(abs(z) for z in r["z"]) < 3.5  # type: ignore[arg-type]
+
+
+def test_single_temperature_gives_no_model_and_keeps_the_calibration() -> None:
+    truth = ts.controlled_truth(unit="th-one", seed=11, order=2)
+    samples, sessions = ts.simulate_unit(truth, sessions=[("eighteen_position-T30", 30.0)], seed=11)
+    coef = ts.acc_calibrations(samples, sessions)
+    thermal, status = ts.thermal_of(coef, sessions)
+    assert thermal.height == 0
+    row = status.row(0, named=True)
+    assert row["status"] == "no_model" and row["n_temperatures"] == 1
+    assert "1 temperature" in row["reason"] and "calibration stays valid" in row["reason"]
+    # the calibration itself: twelve triad parameters at 30 C, the bias near its truth
+    assert coef.filter(pl.col("method") == "triad_lm").height == 12
+    b_x = coef.filter(pl.col("parameter") == "b_x").row(0, named=True)
+    assert abs(b_x["value"] - ts.nominal_params(truth, 30.0)[3]) < 4 * b_x["se"]
+
+
+def test_temperatures_outside_the_rated_range_are_left_out_and_named() -> None:
+    truth = ts.controlled_truth(unit="th-hot", seed=12, order=1)
+    temps = [0.0, 20.0, 40.0, 60.0, 80.0]
+    samples, sessions = ts.simulate_unit(
+        truth, sessions=[(f"eighteen_position-T{t:g}", t) for t in temps], seed=12
+    )
+    coef = ts.acc_calibrations(samples, sessions)
+    thermal, status = ts.thermal_of(coef, sessions, rated_range_c=(-10.0, 70.0))
+    row = status.row(0, named=True)
+    assert row["status"] == "fitted" and row["n_temperatures"] == 4
+    assert "eighteen_position-T80" in row["reason"] and "-10..70" in row["reason"]
+    assert thermal["t_max_c"].max() < 61.0 and (thermal["n_points"] == 4).all()
+
+
+def test_sessions_of_two_sensor_models_are_refused() -> None:
+    truth = ts.controlled_truth(unit="th-mix", seed=13, order=1)
+    samples, sessions = ts.simulate_unit(
+        truth, sessions=[("eighteen_position-T10", 10.0), ("eighteen_position-T40", 40.0)], seed=13
+    )
+    coef = ts.acc_calibrations(samples, sessions)
+    mixed = sessions.with_columns(
+        pl.when(pl.col("session") == "eighteen_position-T40")
+        .then(pl.lit("mpu6050"))
+        .otherwise(pl.col("sensor_model"))
+        .alias("sensor_model")
+    )
+    with pytest.raises(InputError, match=r"2 sensor models: .*mpu6050 \(session eighteen_posi"):
+        ts.thermal_of(coef, mixed)
+    ts.thermal_of(coef, sessions)  # the same calibrations with one sensor model are fine
+
+
+def test_bias_jump_of_three_sigma_is_flagged_and_a_quiet_fleet_is_not() -> None:
+    res = ts.drift_fleet(n_units=3, seed=21, jump_sigma=(3.0,))
+    # no drift: 3 units x 12 parameters history checks, at most one false alarm (1 % per check)
+    assert res["history_checks"] == 36
+    assert res["false_alarms"] <= 1
+    jump = res["jumps"]["3"]
+    # the injected jump is exactly 3 sigma of the audit's statistic: z moves by 3 on every bias
+    np.testing.assert_allclose(jump["z_shift"]["dz"].to_numpy(), 3.0, atol=0.25)
+    assert jump["z_shift"].height == 9
+    audit = jump["audit"]
+    assert set(flagged_units(audit, checks=("history",))) == {f"dr-0021-{u:03d}" for u in range(3)}
+    flagged = audit.filter(pl.col("flagged") & (pl.col("check") == "history"))
+    assert set(flagged["parameter"].to_list()) <= {"b_x", "b_y", "b_z"}
+    assert flagged["reason"].str.contains("sigma from the unit's 3 earlier session").all()
+
+
+def _registry(rows: list[tuple[str, str, str, str, float, float]]) -> pl.DataFrame:
+    """REGISTRY rows ``(session, date, sensor, parameter, temp_c, value)`` of unit u1, se 1e-3."""
+    from strapcal.audit import REGISTRY
+
+    return pl.DataFrame(
+        [
+            {
+                "unit": "u1",
+                "session": s,
+                "date": d,
+                "temp_c": t,
+                "sensor": sensor,
+                "method": "triad_lm",
+                "parameter": p,
+                "value": v,
+                "se": 1e-3,
+                "uom": "",
+                "source_hash": "0" * 64,
+                "source": "acc_coefficients",
+            }
+            for s, d, sensor, p, t, v in rows
+        ],
+        schema=REGISTRY,
+    )
+
+
+def test_history_is_taken_at_the_latest_calibrations_temperature() -> None:
+    from strapcal.audit import AuditParams, audit_fleet
+
+    slope = 0.003  # m/s^2 per C: 60 sigma between 5 C and 25 C
+    rows = [
+        (f"s{i}", f"2026-0{i + 1}-01", "acc", "b_x", t, 0.1 + slope * (t - 25.0))
+        for i, t in enumerate([5.0, 5.5, 6.0, 25.0, 25.3])
+    ]
+    audit = audit_fleet(_registry(rows))
+    hist = audit.filter(pl.col("check") == "history").row(0, named=True)
+    assert hist["session"] == "s4" and not hist["flagged"]
+    assert hist["reference"] == pytest.approx(0.1)  # the 25 C session only
+    # counting every earlier session as history would call the temperature dependence drift
+    loose = audit_fleet(_registry(rows), params=AuditParams(history_temp_tol_c=100.0))
+    assert loose.filter(pl.col("check") == "history")["flagged"].to_list() == [True]
+
+
+def test_each_coefficient_is_audited_at_its_own_latest_session() -> None:
+    from strapcal.audit import audit_fleet
+
+    rows = [
+        ("pos-1", "2026-01-01", "acc", "b_x", 25.0, 0.100),
+        ("pos-2", "2026-02-01", "acc", "b_x", 25.0, 0.100 + 0.02),  # 20 sigma jump
+        ("rate-1", "2026-01-02", "gyr", "b_x", 25.0, 1.0),
+        ("rate-2", "2026-02-02", "gyr", "b_x", 25.0, 1.0),  # the unit's latest session
+    ]
+    hist = audit_fleet(_registry(rows)).filter(pl.col("check") == "history")
+    got = {(r["sensor"], r["session"]): r["flagged"] for r in hist.iter_rows(named=True)}
+    assert got == {("acc", "pos-2"): True, ("gyr", "rate-2"): False}
