@@ -21,7 +21,6 @@ import pytest
 import yaml
 
 from strapcal import api
-from strapcal.fit.triad import GYR_GAUGE
 from strapcal.models import ACC_PARAMS, GYR_PARAMS
 from strapcal.sim import draw_unit, get_preset
 
@@ -139,13 +138,13 @@ def test_each_unit_gets_a_temperature_model_over_its_three_temperatures(
         status = _table(root, f"thermal@{u}", "status").row(0, named=True)
         assert status["status"] == "fitted" and status["n_temperatures"] == 3, status
         thermal = _table(root, f"thermal@{u}", "thermal")
-        # every triad parameter the fits resolve: the norm-residual gyro fit leaves the three
-        # gauge angles unobservable (null), and a null calibration gets no model
+        # every triad parameter: the vector-residual gyro fit (gravity from the accelerometer
+        # fit nearest in temperature) resolves all six gyro angles
         acc = set(thermal.filter(pl.col("sensor") == "acc")["parameter"])
         gyr = set(thermal.filter(pl.col("sensor") == "gyr")["parameter"])
         assert acc == set(ACC_PARAMS)
-        assert gyr == set(GYR_PARAMS) - set(GYR_GAUGE)
-        assert thermal.height == 21
+        assert gyr == set(GYR_PARAMS)
+        assert thermal.height == 24
 
 
 def test_fleet_thermal_slopes_match_the_simulated_units(
@@ -154,8 +153,7 @@ def test_fleet_thermal_slopes_match_the_simulated_units(
     # At 5, 25 and 45 C (dT = -20, 0, 20 about t_ref = 25 C) a least-squares line through a
     # quadratic truth p0 + p1 dT + p2 dT^2 has slope exactly p1 and intercept p0 + p2 mean(dT^2)
     # (a constant: that intercept too); the stated se covers the quadratic's residual (the
-    # covariance is inflated by chi2/dof). Gyro biases are the same in the norm fit's gauge as in
-    # the simulator's parameters.
+    # covariance is inflated by chi2/dof).
     root, _ = fleet
     ts = _load_bench()
     mean_dt2 = (20.0**2 + 0.0 + 20.0**2) / 3.0
@@ -190,7 +188,7 @@ def test_registry_and_audit_cover_the_fleet(fleet: tuple[Path, dict[str, Any]]) 
     assert set(thermal_checks["unit"]) == set(UNITS)
     fleet_checks = audit.filter(pl.col("check") == "fleet")
     # six units: a robust z per resolved parameter (12 acc + 9 gyr) and unit
-    assert fleet_checks.group_by("unit").len()["len"].to_list() == [21] * len(UNITS)
+    assert fleet_checks.group_by("unit").len()["len"].to_list() == [24] * len(UNITS)
 
 
 def test_dask_local_cluster_gives_byte_identical_outputs_and_lock(

@@ -208,3 +208,30 @@ def test_usable_segments_drop_rejected_saturated_and_other_kinds():
     )
     kept = usable_segments(segs.reverse(), "static")
     assert kept["segment_id"].to_list() == list(range(3, 18))
+
+
+def test_vector_gyro_fit_takes_the_accelerometer_session_nearest_in_temperature() -> None:
+    """The gravity reference of a rate session at 44 C comes from the 45 C accelerometer fit."""
+    from strapcal.models import ACC_PARAMS
+    from strapcal.schemas import COEFFICIENTS
+    from strapcal.stages.triad import _acc_params_for
+
+    rows = []
+    for session, temp, bias in (
+        ("eighteen_position-T5", 5.0, 0.1),
+        ("eighteen_position-T45", 45.0, 0.3),
+    ):
+        for name in ACC_PARAMS:
+            rows.append(
+                {
+                    "unit": "u1", "session": session, "sensor": "acc", "method": "triad_lm",
+                    "parameter": name, "value": bias if name == "b_x" else 0.0, "se": 1e-3,
+                    "uom": "", "observable": True, "temp_c": temp,
+                }
+            )  # fmt: skip
+    acc = pl.DataFrame(rows, schema=COEFFICIENTS)
+    b_x = ACC_PARAMS.index("b_x")
+    near_hot = _acc_params_for(acc, "u1", "eighteen_rate-T45", 44.0)
+    near_cold = _acc_params_for(acc, "u1", "eighteen_rate-T5", 6.0)
+    assert near_hot is not None and near_cold is not None
+    assert near_hot[0][b_x] == 0.3 and near_cold[0][b_x] == 0.1

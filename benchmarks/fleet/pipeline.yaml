@@ -40,18 +40,18 @@ stages:
       sessions: [eighteen_position]
       methods: [triad_lm]
 
-  # Norm residual (no acc_triad input): fit.gyr_triad takes the accelerometer calibration of
-  # the same session id, else of the first acc session, which for `eighteen_rate-T45` is
-  # `eighteen_position-T25` -- a gravity reference at the wrong temperature that biases the
-  # vector fit. The norm fit's biases do not depend on it.
+  # Vector residual: the accelerometer fit nearest in temperature is the gravity reference, so
+  # all six gyro angles are resolved at each temperature.
   gyr_triad:
     uses: fit.gyr_triad
     foreach: units
-    deps: {segments: segment.segments, sessions: simulate.sessions}
+    deps:
+      segments: segment.segments
+      sessions: simulate.sessions
+      acc_triad: acc_triad.coefficients
     params:
       sessions: [eighteen_rate]
       methods: [triad_lm]
-      residual: norm
 
   thermal:
     uses: thermal.fit

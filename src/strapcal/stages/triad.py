@@ -234,9 +234,14 @@ def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFra
 
 
 def _acc_params_for(
-    acc: pl.DataFrame | None, unit: str, session: str
+    acc: pl.DataFrame | None, unit: str, session: str, temp_c: float | None = None
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """The ``triad_lm`` accelerometer parameters (nominal where unobservable) and their se."""
+    """The ``triad_lm`` accelerometer parameters (nominal where unobservable) and their se.
+
+    From the same session where it has an accelerometer fit, else from the accelerometer session
+    nearest in temperature to ``temp_c`` (the accelerometer's own coefficients move with
+    temperature, and it is the gravity reference of the vector residual), else the first.
+    """
     if acc is None or acc.height == 0:
         return None
     rows = acc.filter((pl.col("method") == "triad_lm") & (pl.col("sensor") == "acc"))
@@ -245,7 +250,15 @@ def _acc_params_for(
     if rows.height == 0:
         return None
     same = rows.filter(pl.col("session") == session)
-    rows = same if same.height else rows.filter(pl.col("session") == rows["session"].sort()[0])
+    if same.height:
+        rows = same
+    else:
+        per = rows.group_by("session").agg(pl.col("temp_c").mean()).sort("session")
+        if temp_c is not None and per["temp_c"].null_count() < per.height:
+            per = per.with_columns((pl.col("temp_c") - temp_c).abs().alias("_d")).sort(
+                ["_d", "session"], nulls_last=True
+            )
+        rows = rows.filter(pl.col("session") == per["session"][0])
     vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
     ses = dict(zip(rows["parameter"].to_list(), rows["se"].to_list(), strict=True))
     p = np.array([vals.get(n) or 0.0 for n in ACC_PARAMS], dtype=np.float64)
@@ -284,7 +297,7 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
                 "rate vector (cmd_w*): use a rate-table protocol"
             )
         gkw: dict[str, Any] = {}
-        acc_p = _acc_params_for(acc_t, unit, row["session"])
+        acc_p = _acc_params_for(acc_t, unit, row["session"], mean_temp(seg))
         if acc_p is not None:
             p_acc, se_acc = acc_p
             acc = converted_means(seg, sensor="acc", session_row=row, axis=axis_t)
