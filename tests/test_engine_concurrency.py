@@ -122,3 +122,30 @@ def test_dask_local_cluster_matches_process_pool(tmp_path: Path) -> None:
     rep_b = api.run(project=b, executor="processes", jobs=2, quiet=True)
     assert rep_b.ok and set(rep.executed) == set(rep_b.executed)
     assert _results(a) == _results(b)
+
+
+def test_process_workers_run_single_threaded_and_leave_the_driver_env_alone(
+    tmp_path: Path,
+) -> None:
+    """Each worker pins the numerical libraries' pools to one thread (no oversubscription with
+    -j workers, results independent of thread counts); the driver's environment is untouched."""
+    import shutil
+
+    import polars as pl
+
+    from engine_plugins.projects import PLUGIN_DIR
+
+    root = tmp_path / "probe"
+    (root / "datasets" / "u1").mkdir(parents=True)
+    shutil.copy(PLUGIN_DIR / "probe.py", root / "probe.py")
+    (root / "pipeline.yaml").write_text(
+        "schema: 1\nproject: probe\nunits: [u1, u2]\nplugins: [probe.py]\n"
+        "stages:\n  probe:\n    uses: probe.threads\n    foreach: units\n"
+    )
+    before = {k: os.environ.get(k) for k in ("POLARS_MAX_THREADS", "OMP_NUM_THREADS")}
+    rep = api.run(project=root, jobs=2, executor="processes", quiet=True)
+    assert rep.ok, rep.failed
+    assert {k: os.environ.get(k) for k in before} == before
+    for unit in ("u1", "u2"):
+        res = api.show(project=root, instance=f"probe@{unit}", output="threads")
+        assert pl.read_parquet(res.path)["polars"].to_list() == [1]

@@ -13,11 +13,22 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any, Literal
 
-__all__ = ["EXECUTORS", "ExecutorKind", "InlineExecutor", "open_executor"]
+__all__ = ["EXECUTORS", "WORKER_THREAD_ENV", "ExecutorKind", "InlineExecutor", "open_executor"]
+
+#: Thread pools of the numerical libraries, pinned to one thread in every worker process: with
+#: -j workers on as many cores, each library's own pool oversubscribes the machine (two workers
+#: ran at 1.2x the speed of one), and a result must not depend on how many threads summed it.
+WORKER_THREAD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "POLARS_MAX_THREADS": "1",
+}
 
 ExecutorKind = Literal["inline", "processes", "dask"]
 EXECUTORS: tuple[str, ...] = ("inline", "processes", "dask")
@@ -36,6 +47,19 @@ class InlineExecutor(Executor):
 
 
 @contextlib.contextmanager
+def _worker_env() -> Iterator[None]:
+    """:data:`WORKER_THREAD_ENV` in the environment while worker processes start (a user's own
+    settings win); the driver's environment is restored afterwards."""
+    added = [name for name in WORKER_THREAD_ENV if name not in os.environ]
+    os.environ.update({name: WORKER_THREAD_ENV[name] for name in added})
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
+@contextlib.contextmanager
 def open_executor(
     kind: ExecutorKind = "processes", *, jobs: int = 1, address: str | None = None
 ) -> Iterator[Executor]:
@@ -49,8 +73,12 @@ def open_executor(
         # hand the lock fd to workers, which outlive a killed driver. "forkserver" workers start
         # from a clean single-threaded server (cheaper than "spawn", which re-imports everything
         # per worker) and inherit nothing but what we pass.
+        from multiprocessing import forkserver
+
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["polars", "strapcal.pipeline.worker"])
+        with _worker_env():  # the server imports polars and numpy afresh, reading these
+            forkserver.ensure_running()
         pool = ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx)
         try:
             yield pool
@@ -62,13 +90,14 @@ def open_executor(
 
         cluster = None
         if address is None:
-            cluster = LocalCluster(
-                n_workers=max(1, jobs),
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=40,
-            )
+            with _worker_env():
+                cluster = LocalCluster(
+                    n_workers=max(1, jobs),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=40,
+                )
             client = Client(cluster)
         else:
             client = Client(address)
