@@ -210,6 +210,7 @@ class Recorder:
         self._buffer: list[Frames] = []
         self._host_ref: tuple[float, int] | None = None
         self.rate_hz: float | None = None
+        self._t_hist: list[int] = []
 
     # -- session state ----------------------------------------------------------------------
     def _check_layout(self, *, resume: bool) -> None:
@@ -280,10 +281,15 @@ class Recorder:
             )
         if len(frames) and self._host_ref is None:
             self._host_ref = (self.clock(), int(frames.t_us[0]))
-        if len(frames) and self.rate_hz is None and len(frames) > 5:
-            dt = float(np.median(np.diff(frames.t_us)))
-            if dt > 0:
-                self.rate_hz = 1e6 / dt
+        if len(frames) and self.rate_hz is None:
+            # The device rate from its own timestamps, gathered across reads: a fast host loop
+            # reads a frame or two at a time, so one read alone cannot tell it.
+            self._t_hist.extend(int(t) for t in frames.t_us)
+            if len(self._t_hist) >= 16:
+                dt = np.mod(np.diff(np.asarray(self._t_hist, dtype=np.int64)), 1 << 32)  # wraps
+                step = float(np.median(dt))
+                if step > 0:
+                    self.rate_hz = 1e6 / step
         return frames
 
     def _send(self, text: str) -> None:
@@ -504,7 +510,12 @@ class Recorder:
         accepted: dict[str, Any] = self.state["accepted"]
         parts: list[pl.DataFrame] = []
         t_end = None
-        rate = self.rate_hz or 100.0
+        if self.rate_hz is None:
+            raise InputError(
+                f"{self.port_name}: too few frames to tell the device's sample rate from its "
+                "timestamps; record again"
+            )
+        rate = self.rate_hz
         for i in range(len(self.protocol.steps)):
             info = accepted[str(i)]
             pattern = (
