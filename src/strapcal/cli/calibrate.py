@@ -210,13 +210,9 @@ def _detect(
 
 
 def _usable(seg: Any, kind: str) -> Any:
-    import polars as pl
+    from strapcal.stages._common import usable_segments
 
-    return seg.filter(
-        (pl.col("kind") == kind)
-        & pl.col("rejected").is_null()
-        & ~pl.col("saturated").fill_null(False)
-    )
+    return usable_segments(seg, kind)
 
 
 def _why_none(seg: Any, kind: str, path: Path) -> str:
