@@ -204,3 +204,57 @@ def test_each_coefficient_is_audited_at_its_own_latest_session() -> None:
     hist = audit_fleet(_registry(rows)).filter(pl.col("check") == "history")
     got = {(r["sensor"], r["session"]): r["flagged"] for r in hist.iter_rows(named=True)}
     assert got == {("acc", "pos-2"): True, ("gyr", "rate-2"): False}
+
+
+def test_a_continuous_ramp_gives_per_axis_models_with_heating_and_cooling() -> None:
+    """thermal_ramp: the up/down poses cycled during the ramp give per-axis b_raw and S_f
+    against temperature, fitted separately for heating and cooling, through the real stages."""
+    from strapcal import protocols
+    from strapcal.pipeline.registry import StageContext, get_stage
+    from strapcal.segment import detect_segments
+    from strapcal.sensors import get_sensor_model
+    from strapcal.sim import draw_unit, get_preset, simulate_session
+    from strapcal.stages.fleet import ThermalParams
+    from strapcal.stages.segment import SegmentParams
+
+    proto = protocols.get("thermal_ramp")
+    unit = draw_unit(get_preset("paper"), unit="ramp-1", seed=5)
+    sim = simulate_session(unit, proto, session="thermal_ramp", seed=5, sample_rate_hz=25.0)
+    samples = sim.samples.with_columns(
+        pl.lit("ramp-1").alias("unit"), pl.lit("thermal_ramp").alias("session")
+    )
+    meta = sim.meta
+    segs = detect_segments(
+        samples,
+        protocol=proto,
+        sample_rate_hz=meta.sample_rate_hz,
+        sensor_model=get_sensor_model(meta.sensor_model),
+        acc_raw_unit=meta.raw_units["acc"],
+        gyr_raw_unit=meta.raw_units["gyr"],
+        params=SegmentParams(),
+    ).segments
+    sessions = pl.DataFrame(
+        {
+            "unit": ["ramp-1"], "session": ["thermal_ramp"], "protocol": ["thermal_ramp"],
+            "sensor_model": [meta.sensor_model],
+        }
+    )  # fmt: skip
+    out = get_stage("thermal.fit").func(
+        StageContext(unit="ramp-1", inputs={"sessions": sessions, "segments": segs}),
+        ThermalParams(),
+    )
+    status = out["status"].row(0, named=True)
+    assert status["status"] == "fitted", status
+    thermal = out["thermal"].filter(pl.col("method") == "ramp")
+    params = set(thermal["parameter"])
+    assert {"b_raw_x", "b_raw_y", "b_raw_z", "S_f_x", "S_f_y", "S_f_z"} <= params
+    assert set(thermal["direction"]) == {"all", "heating", "cooling"}
+    assert thermal["t_min_c"].min() < 0.0 and thermal["t_max_c"].max() > 50.0
+    # the per-axis scale is the paper's ~0.125 duty cycle per g, and compensation removes most
+    # of the bias drift over -10..60 C
+    s_f = thermal.filter((pl.col("parameter") == "S_f_z") & (pl.col("direction") == "all"))
+    assert abs(s_f["coef"][0][0] - 0.125) < 0.01
+    b = thermal.filter((pl.col("parameter") == "b_raw_x") & (pl.col("direction") == "all")).row(
+        0, named=True
+    )
+    assert b["residual_rms"] < b["raw_rms"]

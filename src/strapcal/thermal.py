@@ -45,6 +45,7 @@ __all__ = [
     "fit_thermal_model",
     "models_from_frame",
     "ramp_points",
+    "ramp_segment_points",
 ]
 
 Direction = Literal["all", "heating", "cooling"]
@@ -485,3 +486,92 @@ def models_from_frame(frame: pl.DataFrame) -> dict[str, ThermalModel]:
             uom[key3] = str(r["uom"])
         models[str(unit)] = ThermalModel(unit=str(unit), fits=fits, hysteresis=hyst, uom=uom)
     return models
+
+
+def ramp_segment_points(segments: pl.DataFrame, *, min_slope_c_per_s: float = 1e-4) -> pl.DataFrame:
+    """Per-axis raw conversion points from the static poses of a temperature-ramp session.
+
+    While the chamber ramps, the unit is turned through the six up/down poses again and again
+    (protocol ``thermal_ramp``). Each accelerometer axis pointing up then down at nearly the
+    same temperature gives, from the two raw segment means ``u`` and ``d`` (Eq. 9 with
+    ``g sin(theta) = +-1 g``), its per-axis bias ``b_raw = (u + d) / 2`` and scale
+    ``S_f = (u - d) / 2`` (raw units per g) at the pair's mean temperature; every still pose gives
+    each gyro's raw output at rest, its per-axis bias ``b_raw``. Pairs are consecutive poses of
+    one axis in time order; the direction (``heating``/``cooling``) is the sign of the
+    temperature change across the session at that point.
+
+    Parameters
+    ----------
+    segments
+        SEGMENTS rows of one ramp session (accepted static rows with ``cmd_g*`` are used).
+
+    Returns
+    -------
+    A frame ``sensor, method ("ramp"), parameter, value, se, temp_c, direction, uom`` for
+    :func:`fit_thermal_model`.
+    """
+    seg = segments.filter(
+        pl.col("rejected").is_null() & (pl.col("kind") == "static") & pl.col("temp_c").is_not_null()
+    ).sort("t_start")
+    out_schema = {
+        "sensor": pl.String,
+        "method": pl.String,
+        "parameter": pl.String,
+        "value": pl.Float64,
+        "se": pl.Float64,
+        "temp_c": pl.Float64,
+        "direction": pl.String,
+        "uom": pl.String,
+    }
+    if seg.height == 0:
+        return pl.DataFrame(schema=out_schema)
+    t_mid = ((seg["t_start"] + seg["t_end"]) / 2).to_numpy()
+    temp = seg["temp_c"].to_numpy()
+    slope = np.gradient(temp, t_mid) if temp.size > 1 else np.zeros_like(temp)
+
+    def direction(k: float) -> str | None:
+        return (
+            "heating" if k > min_slope_c_per_s else ("cooling" if k < -min_slope_c_per_s else None)
+        )
+
+    rows: list[dict[str, object]] = []
+    for a in "xyz":
+        n_eff = seg["n_eff_gyr"].to_numpy() if "n_eff_gyr" in seg.columns else None
+        g_mean = seg[f"mean_gyr_{a}"].to_numpy()
+        g_se = seg[f"std_gyr_{a}"].to_numpy() / np.sqrt(
+            n_eff if n_eff is not None else seg["n"].to_numpy()
+        )
+        for j in range(seg.height):
+            rows.append(
+                {"sensor": "gyr", "method": "ramp", "parameter": f"b_raw_{a}", "value": float(g_mean[j]),
+                 "se": float(g_se[j]), "temp_c": float(temp[j]), "direction": direction(slope[j]), "uom": ""}
+            )  # fmt: skip
+        cmd = (
+            seg[f"cmd_g{a}"].to_numpy()
+            if f"cmd_g{a}" in seg.columns
+            else np.full(seg.height, np.nan)
+        )
+        on_axis = np.flatnonzero(np.abs(np.nan_to_num(cmd)) > 0.9)
+        mean = seg[f"mean_acc_{a}"].to_numpy()
+        n_eff_a = seg["n_eff_acc"].to_numpy() if "n_eff_acc" in seg.columns else seg["n"].to_numpy()
+        se = seg[f"std_acc_{a}"].to_numpy() / np.sqrt(n_eff_a)
+        k = 0
+        while k + 1 < on_axis.size:
+            p, q = on_axis[k], on_axis[k + 1]
+            if np.sign(cmd[p]) == np.sign(cmd[q]):
+                k += 1
+                continue
+            up, down = (p, q) if cmd[p] > 0 else (q, p)
+            t_pair = 0.5 * (temp[p] + temp[q])
+            pair_se = 0.5 * float(np.hypot(se[p], se[q]))
+            d = direction(0.5 * (slope[p] + slope[q]))
+            for name, value in (
+                (f"b_raw_{a}", 0.5 * (mean[up] + mean[down])),  # Eq. (9) at +-1 g
+                (f"S_f_{a}", 0.5 * (mean[up] - mean[down])),
+            ):
+                rows.append(
+                    {"sensor": "acc", "method": "ramp", "parameter": name, "value": float(value),
+                     "se": pair_se, "temp_c": float(t_pair), "direction": d, "uom": ""}
+                )  # fmt: skip
+            k += 2
+    return pl.DataFrame(rows, schema=out_schema)

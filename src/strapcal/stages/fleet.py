@@ -11,7 +11,13 @@ from strapcal.audit import AUDIT, REGISTRY, AuditParams, audit_fleet, build_regi
 from strapcal.errors import FitError, InputError
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS, SESSIONS
-from strapcal.thermal import THERMAL, ThermalModel, fit_thermal_model, models_from_frame
+from strapcal.thermal import (
+    THERMAL,
+    ThermalModel,
+    fit_thermal_model,
+    models_from_frame,
+    ramp_segment_points,
+)
 
 __all__ = ["AuditStageParams", "RegistryParams", "ThermalParams"]
 
@@ -33,13 +39,17 @@ class ThermalParams:
     """Temperature-model options.
 
     ``methods``: coefficient methods modelled; ``parameters``: restrict to these names (empty:
-    all); ``rated_range_c``: the sensor's rated operating range — calibrations outside it are
+    all); ``ramp_sessions``: session ids or protocol names of continuous-ramp sessions, whose
+    static poses give per-axis conversion points (method ``ramp``, see
+    :func:`strapcal.thermal.ramp_segment_points`; needs the ``segments`` input);
+    ``rated_range_c``: the sensor's rated operating range — calibrations outside it are
     left out of the model and named in the status reason.
     """
 
     t_ref_c: float = 25.0
     max_order: int = 3
     methods: tuple[str, ...] = ("triad_lm",)
+    ramp_sessions: tuple[str, ...] = ("thermal_ramp",)
     parameters: tuple[str, ...] = ()
     rated_range_c: tuple[float, float] = (-40.0, 85.0)
 
@@ -80,13 +90,36 @@ def _check_one_sensor_model(unit: str, coeffs: pl.DataFrame, sessions: pl.DataFr
         )
 
 
+def _with_ramp_points(
+    ctx: StageContext, params: ThermalParams, coeffs: pl.DataFrame
+) -> pl.DataFrame:
+    """Append the per-axis points of the unit's temperature-ramp sessions (method ``ramp``)."""
+    from strapcal.stages._common import select_sessions
+
+    segments = ctx.inputs.get("segments")
+    if not isinstance(segments, pl.DataFrame) or not params.ramp_sessions:
+        return coeffs
+    parts = [coeffs]
+    for row in select_sessions(ctx.table("sessions"), params.ramp_sessions, unit=ctx.unit):
+        pts = ramp_segment_points(segments.filter(pl.col("session") == row["session"]))
+        if pts.height:
+            parts.append(
+                pts.with_columns(
+                    pl.lit(ctx.unit or "").alias("unit"),
+                    pl.lit(row["session"]).alias("session"),
+                    pl.lit(True).alias("observable"),
+                )
+            )
+    return pl.concat(parts, how="diagonal_relaxed")
+
+
 @stage(
     "thermal.fit",
     params=ThermalParams,
     inputs=("sessions",),
-    optional_inputs=_COEFF_ROLES,
+    optional_inputs=(*_COEFF_ROLES, "segments"),
     outputs={"thermal": Table(THERMAL), "status": Table(THERMAL_STATUS)},
-    modules=("strapcal.thermal",),
+    modules=("strapcal.thermal", "strapcal.stages._common"),
 )
 def thermal_fit(ctx: StageContext, params: ThermalParams) -> dict[str, pl.DataFrame]:
     """Fit each coefficient of the unit against temperature across its sessions.
@@ -99,6 +132,7 @@ def thermal_fit(ctx: StageContext, params: ThermalParams) -> dict[str, pl.DataFr
     coeffs = _stack_coefficients(ctx, _COEFF_ROLES).filter(
         pl.col("method").is_in(list(params.methods))
     )
+    coeffs = _with_ramp_points(ctx, params, coeffs)
     _check_one_sensor_model(unit, coeffs, ctx.table("sessions"))
     lo, hi = params.rated_range_c
     outside = coeffs.filter((pl.col("temp_c") < lo) | (pl.col("temp_c") > hi))
