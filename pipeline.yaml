@@ -68,6 +68,7 @@ stages:
     foreach: units
     deps:
       sessions: simulate.sessions
+      segments: segment.segments
       acc_coefficients: acc_triad.coefficients
       gyr_coefficients: gyr_triad.coefficients
 

@@ -56,6 +56,7 @@ stages:
     foreach: units
     deps:
       sessions: ingest.sessions
+      segments: segment.segments
       acc_coefficients: acc_triad.coefficients
       gyr_coefficients: gyr_triad.coefficients
 
