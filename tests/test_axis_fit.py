@@ -294,7 +294,7 @@ def _tilt_recording(items, *, g0, fs):
 )
 def test_simulated_sweep_fit_covers_the_true_conversion(protocol: str, sensor: str) -> None:
     """Simulator -> segment.detect -> fit.axis; the stated (scaled) se covers the truth."""
-    from strapcal.sim import draw_unit, get_preset, simulate_session, truth_coefficients
+    from strapcal.sim import draw_unit, get_preset, simulate_session
 
     unit = draw_unit(get_preset("tactical"), unit="sim-0001", seed=7)
     proto = get(protocol)
