@@ -375,23 +375,18 @@ def _calibrate_ferraris(
     import polars as pl
 
     from strapcal.errors import FitError
-    from strapcal.fit.ferraris import FERRARIS_POSES, FERRARIS_ROTATIONS, fit_ferraris
+    from strapcal.fit.ferraris import (
+        FERRARIS_POSES,
+        FERRARIS_ROTATIONS,
+        ferraris_sections,
+        fit_ferraris,
+    )
     from strapcal.models import ACC_PARAMS, GYR_PARAMS, acc_forward
     from strapcal.schemas import ACC, GYR
 
     a_off, a_sc, w_off, w_sc = conv
-    sections: dict[str, tuple[int, int]] = {}
-    angle = -360.0
     accepted = seg.filter(pl.col("rejected").is_null()).sort("t_start")
-    for s in accepted.iter_rows(named=True):
-        if s["step"] is None or not 0 <= s["step"] < len(proto.steps):
-            continue
-        label = proto.steps[s["step"]].label
-        if label in FERRARIS_POSES + FERRARIS_ROTATIONS and label not in sections:
-            sections[label] = (int(s["i_start"]), int(s["i_end"]))
-            if label.endswith("_rot") and s["cmd_angle_deg"] is not None:
-                angle = float(s["cmd_angle_deg"])
-    missing = [k for k in FERRARIS_POSES + FERRARIS_ROTATIONS if k not in sections]
+    sections, angle, missing = ferraris_sections(accepted, proto)
     if missing:
         raise FitError(
             f"{file}: no accepted segment for the Ferraris step {missing[0]!r} "

@@ -301,3 +301,27 @@ def fit_ferraris(
         gyr_offset=np.asarray(gyr_offset, dtype=np.float64),
         gyr_scale=np.asarray(gyr_scale, dtype=np.float64),
     )
+
+
+def ferraris_sections(
+    segments: Any, protocol: Any
+) -> tuple[dict[str, tuple[int, int]], float, list[str]]:
+    """The Ferraris sections of a session's accepted segments (in time order).
+
+    Each accepted segment matched to a protocol step labelled with a Ferraris pose or rotation
+    (``x_p`` ... ``z_rot``) gives that section's sample range (first match wins); the commanded
+    rotation angle comes from the rotation steps (default -360 deg). Returns
+    ``(sections, angle_deg, missing labels)``.
+    """
+    sections: dict[str, tuple[int, int]] = {}
+    angle = -360.0
+    for s in segments.iter_rows(named=True):
+        if s["step"] is None or not 0 <= s["step"] < len(protocol.steps):
+            continue
+        label = protocol.steps[s["step"]].label
+        if label in FERRARIS_POSES + FERRARIS_ROTATIONS and label not in sections:
+            sections[label] = (int(s["i_start"]), int(s["i_end"]))
+            if label.endswith("_rot") and s["cmd_angle_deg"] is not None:
+                angle = float(s["cmd_angle_deg"])
+    missing = [k for k in FERRARIS_POSES + FERRARIS_ROTATIONS if k not in sections]
+    return sections, angle, missing

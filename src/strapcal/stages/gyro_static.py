@@ -118,24 +118,14 @@ def _accepted(segments: pl.DataFrame, session: str) -> pl.DataFrame:
 )
 def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFrame]:
     """Ferraris calibration (6 poses + 3 rotations) of each selected session."""
-    from strapcal.fit.ferraris import FERRARIS_POSES, FERRARIS_ROTATIONS, fit_ferraris
+    from strapcal.fit.ferraris import ferraris_sections, fit_ferraris
     from strapcal.protocols import parse
 
     out: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         proto = parse(str(row["protocol_yaml"]), source=f"sessions[{row['session']}].protocol_yaml")
         seg = _accepted(ctx.table("segments"), row["session"])
-        sections: dict[str, tuple[int, int]] = {}
-        angle = -360.0
-        for s in seg.iter_rows(named=True):
-            if s["step"] is None or not 0 <= s["step"] < len(proto.steps):
-                continue
-            label = proto.steps[s["step"]].label
-            if label in FERRARIS_POSES + FERRARIS_ROTATIONS and label not in sections:
-                sections[label] = (int(s["i_start"]), int(s["i_end"]))
-                if label.endswith("_rot") and s["cmd_angle_deg"] is not None:
-                    angle = float(s["cmd_angle_deg"])
-        missing = [k for k in FERRARIS_POSES + FERRARIS_ROTATIONS if k not in sections]
+        sections, angle, missing = ferraris_sections(seg, proto)
         if missing:
             raise FitError(
                 f"fit.ferraris: session {row['session']!r} has no accepted segment for step "
