@@ -418,3 +418,21 @@ def test_package_data_named_in_modules_enters_the_stage_fingerprint(tmp_path: Pa
         __import__("strapcal.pipeline.registry", fromlist=["get_stage"]).get_stage("report.unit")
     )
     assert not report_code["strapcal.report:templates"].startswith("unknown")
+
+
+def test_stages_command_lists_every_registered_stage_with_its_params() -> None:
+    from strapcal.pipeline.registry import all_stages
+
+    listing = json.loads(cli(None, "stages", "--json").stdout)
+    assert [d["name"] for d in listing] == list(all_stages())
+    one = json.loads(cli(None, "stages", "fit.acc_triad", "--json").stdout)
+    params = {p["name"]: p["default"] for p in one["params"]}
+    assert params["sessions"] == ["eighteen_position"] and one["outputs"] == [
+        "coefficients",
+        "residuals",
+    ]
+    bad = cli(None, "stages", "fit.acc_trad")
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        "error: unknown stage 'fit.acc_trad'; did you mean 'fit.acc_triad', 'fit.gyr_triad', "
+        "'fit.acc_convex'?"
+    ]

@@ -37,7 +37,7 @@ __all__ = [
 
 #: Help panels of ``strapcal --help`` in workflow order; commands not named here come last.
 COMMAND_PANELS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("Project", ("init", "run", "status", "dag", "show", "gc", "params", "metrics")),
+    ("Project", ("init", "run", "status", "dag", "show", "stages", "gc", "params", "metrics")),
     ("Data", ("import", "units", "simulate", "protocols", "record", "emulate")),
     ("Calibration", ("calibrate", "apply", "export", "import-cal", "export-thermal")),
     ("Fleet", ("registry", "audit")),

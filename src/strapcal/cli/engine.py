@@ -204,6 +204,67 @@ def dag_cmd(
         fail(str(exc))
 
 
+def _stage_doc(spec: Any) -> dict[str, Any]:
+    import dataclasses
+
+    params = []
+    for f in dataclasses.fields(spec.params):
+        if f.default is not dataclasses.MISSING:
+            default: Any = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = None
+        params.append({"name": f.name, "type": str(f.type), "default": default})
+    return {
+        "name": spec.name,
+        "scope": "foreach: units" if spec.scope == "unit" else "collect: units",
+        "description": spec.description,
+        "inputs": list(spec.inputs),
+        "optional_inputs": list(spec.optional_inputs),
+        "outputs": list(spec.outputs),
+        "reads_datasets": spec.sources,
+        "params": params,
+    }
+
+
+def stages_cmd(
+    name: str = typer.Argument(None, help="One stage (e.g. fit.acc_triad): its params in full."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
+) -> None:
+    """List the registered stages (what `uses:` accepts): inputs, outputs, params.
+
+    Examples: `strapcal stages`, `strapcal stages fit.acc_triad`, `strapcal stages --json`.
+    """
+    import json
+
+    from strapcal.pipeline.registry import all_stages, get_stage
+
+    try:
+        specs = [get_stage(name)] if name else list(all_stages().values())
+    except _errors() + (KeyError,) as exc:
+        fail(str(exc).strip("'\""))
+    docs = [_stage_doc(s) for s in specs]
+    if as_json:
+        json.dump(docs if name is None else docs[0], sys.stdout, indent=2, default=repr)
+        sys.stdout.write("\n")
+        return
+    for d in docs:
+        print(f"{d['name']}  [{d['scope']}]  {d['description']}")
+        req = ", ".join(d["inputs"]) or "-"
+        opt = ", ".join(d["optional_inputs"])
+        print(f"  inputs: {req}" + (f"; optional: {opt}" if opt else ""))
+        print(
+            f"  outputs: {', '.join(d['outputs'])}"
+            + ("; reads datasets/<unit>/" if d["reads_datasets"] else "")
+        )
+        if name is not None:
+            for p in d["params"]:
+                print(f"  param {p['name']}: {p['type']} = {p['default']!r}")
+        else:
+            print(f"  params: {', '.join(p['name'] for p in d['params']) or '-'}")
+
+
 def show_cmd(
     instance: str = typer.Argument(..., help="STAGE@UNIT (or STAGE for a collect stage)."),
     output: str = typer.Argument(None, help="Output name (default: the first)."),
@@ -305,6 +366,7 @@ def register(app: typer.Typer) -> None:
         ("status", status_cmd),
         ("dag", dag_cmd),
         ("show", show_cmd),
+        ("stages", stages_cmd),
         ("gc", gc_cmd),
     ):
         app.command(name, help=help_text(fn.__doc__))(fn)
