@@ -424,7 +424,8 @@ def test_stages_command_lists_every_registered_stage_with_its_params() -> None:
     from strapcal.pipeline.registry import all_stages
 
     listing = json.loads(cli(None, "stages", "--json").stdout)
-    assert [d["name"] for d in listing] == list(all_stages())
+    builtin = [n for n, s in all_stages().items() if s.func.__module__.startswith("strapcal.")]
+    assert [d["name"] for d in listing] == builtin
     one = json.loads(cli(None, "stages", "fit.acc_triad", "--json").stdout)
     params = {p["name"]: p["default"] for p in one["params"]}
     assert params["sessions"] == ["eighteen_position"] and one["outputs"] == [

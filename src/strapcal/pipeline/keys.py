@@ -35,11 +35,15 @@ __all__ = [
     "module_fingerprint",
     "params_json",
     "source_fingerprint",
+    "stage_json",
     "stage_code",
 ]
 
 #: Bump on purpose whenever the content or the encoding of the key components changes.
-KEY_SCHEME = 1
+#: 2: the stage-wide components, the params and the per-instance rest are encoded separately
+#: and hashed together (the first two once per stage: a simulator's params carry whole
+#: protocol documents, and encoding them per instance dominated a no-op run).
+KEY_SCHEME = 2
 
 #: Libraries whose major.minor version enters every key (they can change numerical results).
 LIBRARIES = ("numpy", "scipy", "cvxpy", "polars", "clarabel")
@@ -203,6 +207,31 @@ def key_components(
     }
 
 
-def instance_key(components: Mapping[str, Any]) -> str:
-    """sha256 of the canonical JSON of ``components``."""
-    return hashlib.sha256(canonical_json(components).encode()).hexdigest()
+#: Components that are the same for every instance of a stage (encoded once per stage).
+_STAGE_PARTS = ("key_scheme", "contract", "stage", "strapcal", "code", "libraries")
+
+
+def instance_key(
+    components: Mapping[str, Any],
+    *,
+    params_json: str | None = None,
+    stage_json: str | None = None,
+) -> str:
+    """sha256 over three canonical JSON texts joined by newlines: the stage-wide components
+    (:data:`_STAGE_PARTS`), the params, and the per-instance rest (unit, inputs, sources).
+
+    Callers that key many instances of one stage pass the first two, encoded once.
+    """
+    if stage_json is None:
+        stage_json = canonical_json({k: components[k] for k in _STAGE_PARTS})
+    if params_json is None:
+        params_json = canonical_json(components["params"])
+    rest = canonical_json(
+        {k: v for k, v in components.items() if k not in _STAGE_PARTS and k != "params"}
+    )
+    return hashlib.sha256("\n".join((stage_json, params_json, rest)).encode()).hexdigest()
+
+
+def stage_json(components: Mapping[str, Any]) -> str:
+    """Canonical JSON of the stage-wide part of ``components`` (see :func:`instance_key`)."""
+    return canonical_json({k: components[k] for k in _STAGE_PARTS})

@@ -31,6 +31,7 @@ from strapcal.pipeline.keys import (
     library_versions,
     params_json,
     stage_code,
+    stage_json,
 )
 from strapcal.pipeline.lockfile import LOCK_FILE, LOCK_SCHEMA, dump_lock, project_lock, read_lock
 from strapcal.pipeline.lockfile import write_lock_text as _write_lock_text
@@ -176,6 +177,8 @@ class _Resolver:
         self.stat = stat
         self._code: dict[str, dict[str, str]] = {}
         self._params: dict[str, Any] = {}
+        self._params_text: dict[str, str] = {}
+        self._stage_text: dict[str, str] = {}
         self._protocols: dict[str, tuple[str, str]] | None = None
         self.root_s = str(pipe.root)
 
@@ -188,6 +191,12 @@ class _Resolver:
         if decl.name not in self._params:
             self._params[decl.name] = params_json(decl.params)
         return self._params[decl.name]
+
+    def params_json(self, decl: StageDecl) -> str:
+        """Canonical JSON of the stage's params, encoded once per stage (they are per stage)."""
+        if decl.name not in self._params_text:
+            self._params_text[decl.name] = canonical_json(self.params(decl))
+        return self._params_text[decl.name]
 
     def _hash(self, rel: str, st: os.stat_result | None = None) -> str:
         digest = self.stat.hash(rel, st=st)
@@ -266,7 +275,11 @@ class _Resolver:
             inputs=in_hashes,
             sources={name: h for name, (_, h) in sources.items()},
         )
-        key = instance_key(comps)
+        if decl.name not in self._stage_text:
+            self._stage_text[decl.name] = stage_json(comps)
+        key = instance_key(
+            comps, params_json=self.params_json(decl), stage_json=self._stage_text[decl.name]
+        )
         return _Resolved(key, comps, sources, task_inputs, read_record(self.pipe.root, key))
 
     def failures_object(self, failures: Mapping[str, str]) -> ObjectRef:
@@ -467,8 +480,23 @@ def _publish(
     return done
 
 
+def _lock_digest(doc: Mapping[str, Any]) -> str:
+    """A digest that changes whenever the lock's text would.
+
+    An entry's params, code, inputs and sources all enter its key, so the key, outputs and
+    metrics of every entry (plus the header) determine the whole document; encoding just those
+    keeps a no-op run of thousands of instances fast (a simulator's params alone are kilobytes).
+    """
+    head = {k: v for k, v in doc.items() if k != "instances"}
+    body = [
+        (iid, e["key"], e["outputs"], e.get("metrics", {}))
+        for iid, e in sorted(doc["instances"].items())
+    ]
+    return sha256_bytes(canonical_json([head, body]).encode())
+
+
 def _write_lock(root: Path, stat: StatCache, doc: dict[str, Any]) -> bool:
-    digest = sha256_bytes(canonical_json(doc).encode())
+    digest = _lock_digest(doc)
     try:
         st = os.stat(root / LOCK_FILE)
         sig = [st.st_size, st.st_mtime_ns, st.st_ino]

@@ -188,8 +188,9 @@ def record_path(root: Path, key: str) -> Path:
 
 def read_record(root: Path, key: str) -> dict[str, Any] | None:
     """The run record of ``key`` or ``None`` (a malformed record counts as absent)."""
+    # string paths: a no-op run reads thousands of records and pathlib's joins showed up
     try:
-        with open(record_path(root, key), "rb") as fh:
+        with open(os.path.join(root, STATE_DIR, "runs", key + ".json"), "rb") as fh:
             rec = json.loads(fh.read())
     except (FileNotFoundError, ValueError):
         return None
@@ -230,6 +231,7 @@ class StatCache:
 
     def __init__(self, root: Path) -> None:
         self.root = root
+        self._root_s = str(root)
         self.entries: dict[str, list[Any]] = {}
         self.dirty = False
         try:
@@ -245,7 +247,7 @@ class StatCache:
     def hash(self, relpath: str, *, st: os.stat_result | None = None) -> str | None:
         """Hash of the file ``relpath`` (cached by stat), or ``None`` when it does not exist."""
         try:
-            st = st or os.stat(self.root / relpath)
+            st = st or os.stat(os.path.join(self._root_s, relpath))
         except FileNotFoundError:
             return None
         sig = [st.st_size, st.st_mtime_ns, st.st_ino]
