@@ -29,7 +29,7 @@ def _errors() -> tuple[type[BaseException], ...]:
     return (StrapcalError,)
 
 
-def _check_writable(project: Path | None) -> None:
+def _check_writable(project: Path | None) -> Any:
     """Refuse to start a run whose results could not be stored or published.
 
     A run writes ``stages/``, ``.strapcal/``, ``pipeline.lock`` and each stage's ``publish:``
@@ -42,7 +42,7 @@ def _check_writable(project: Path | None) -> None:
     try:
         pipe = api.load_project(project=project)
     except _errors():
-        return  # the run itself reports the configuration error
+        return None  # the run itself reports the configuration error
     root = Path(pipe.root)
     folders = {root, root / "stages", root / ".strapcal"}
     for decl in pipe.stages.values():
@@ -57,6 +57,7 @@ def _check_writable(project: Path | None) -> None:
             fail(f"{rel}: {probe} is not a folder; move it away so results can be written there")
         if not os.access(probe, os.W_OK | os.X_OK):
             fail(f"{rel}: folder {probe} is not writable; fix its permissions (chmod u+w)")
+    return pipe  # loaded once: the run reuses it
 
 
 def _emit_json(data: Any) -> None:
@@ -128,11 +129,10 @@ def run_cmd(
     $ strapcal run --dry-run
     """
     check_lock(project)
-    if not dry_run:
-        _check_writable(project)
+    pipe = None if dry_run else _check_writable(project)
     try:
         report = _api().run(
-            project=project,
+            project=pipe if pipe is not None else project,
             targets=tuple(targets or ()),
             jobs=jobs,
             executor=executor,

@@ -32,6 +32,8 @@ __all__ = [
     "key_components",
     "library_versions",
     "data_fingerprint",
+    "export_fingerprints",
+    "import_fingerprints",
     "module_fingerprint",
     "params_json",
     "source_fingerprint",
@@ -130,6 +132,27 @@ def data_fingerprint(name: str) -> str:
             with open(path, "rb") as fh:
                 h.update(rel.encode() + b"\0" + fh.read() + b"\0")
     return h.hexdigest()
+
+
+#: Version of the persisted fingerprint cache (bump with :func:`source_fingerprint`'s scheme).
+FINGERPRINT_CACHE_VERSION = 1
+
+
+def export_fingerprints() -> dict[str, list[Any]]:
+    """The in-memory fingerprint cache as ``path -> [size, mtime_ns, fingerprint]``.
+
+    Fingerprinting a module parses its source (about 15 ms each); the driver persists this
+    cache beside its stat cache so that a new process does not re-parse unchanged modules.
+    """
+    return {p: [sig[0], sig[1], fp] for p, (sig, fp) in sorted(_FP_CACHE.items())}
+
+
+def import_fingerprints(entries: Mapping[str, Any]) -> None:
+    """Seed the cache from :func:`export_fingerprints` output; entries are still checked
+    against each file's current size and mtime before use."""
+    for path, entry in entries.items():
+        if isinstance(entry, list) and len(entry) == 3 and path not in _FP_CACHE:
+            _FP_CACHE[path] = ((int(entry[0]), int(entry[1])), str(entry[2]))
 
 
 def stage_code(spec: StageSpec) -> dict[str, str]:

@@ -25,7 +25,10 @@ from strapcal.errors import ConfigError
 from strapcal.pipeline.config import Pipeline, StageDecl
 from strapcal.pipeline.executors import ExecutorKind, open_executor
 from strapcal.pipeline.keys import (
+    FINGERPRINT_CACHE_VERSION,
     KEY_SCHEME,
+    export_fingerprints,
+    import_fingerprints,
     instance_key,
     key_components,
     library_versions,
@@ -562,6 +565,8 @@ def run_pipeline(
     root = pipe.root
     if dry_run:
         stat = StatCache(root)
+        fp_key = f"fingerprints_v{FINGERPRINT_CACHE_VERSION}"
+        import_fingerprints(stat.extra.get(fp_key, {}))
         lock = read_lock(root)
         resolver = _Resolver(pipe, instances, stat)
         outputs: dict[str, dict[str, ObjectRef]] = {}
@@ -594,6 +599,8 @@ def run_pipeline(
 
     with project_lock(root):
         stat = StatCache(root)
+        fp_key = f"fingerprints_v{FINGERPRINT_CACHE_VERSION}"
+        import_fingerprints(stat.extra.get(fp_key, {}))
         resolver = _Resolver(pipe, instances, stat)
         outputs = {}
         metrics_of: dict[str, dict[str, float]] = {}
@@ -787,6 +794,10 @@ def run_pipeline(
                 resolver.stat,
                 _lock_doc(lambda: read_lock(root), instances, new_entries, dropped),
             )
+            fps = export_fingerprints()
+            if resolver.stat.extra.get(fp_key) != fps:
+                resolver.stat.extra[fp_key] = fps
+                resolver.stat.dirty = True
             resolver.stat.save()
     report.wall_seconds = time.perf_counter() - t_start
     return report
