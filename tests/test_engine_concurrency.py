@@ -82,9 +82,10 @@ def test_kill_9_mid_run_then_rerun_is_consistent(tmp_path: Path) -> None:
     assert len(lock["instances"]) == 4 * len(UNITS) + 1
     fresh = _slow_project(tmp_path, "fresh", 1.0)
     run_json(fresh, "-j", "2")
-    got, want = _results(root), _results(fresh)
-    assert {k: v for k, v in got.items() if k != junk.relative_to(root).as_posix()} == want
-    assert junk.relative_to(root).as_posix() in api.gc(project=root).removed
+    # the killed run's marker made the rerun remove leftover temp files (the workers' and ours)
+    assert not junk.exists() and not list((root / "stages").rglob(".tmp-*"))
+    assert not (root / ".strapcal" / "run-in-progress").exists()
+    assert _results(root) == _results(fresh)
 
 
 def test_two_concurrent_runs_wait_and_agree(tmp_path: Path) -> None:

@@ -39,6 +39,7 @@ from strapcal.pipeline.keys import (
 from strapcal.pipeline.lockfile import LOCK_FILE, LOCK_SCHEMA, dump_lock, project_lock, read_lock
 from strapcal.pipeline.lockfile import write_lock_text as _write_lock_text
 from strapcal.pipeline.store import (
+    STATE_DIR,
     ObjectRef,
     StatCache,
     atomic_write_bytes,
@@ -46,6 +47,7 @@ from strapcal.pipeline.store import (
     object_relpath,
     parquet_bytes,
     read_record,
+    remove_stale_temp_files,
     sha256_bytes,
     write_record,
 )
@@ -598,6 +600,13 @@ def run_pipeline(
         return report
 
     with project_lock(root):
+        # A run that was killed leaves its marker behind, and maybe half-written temp files
+        # (never trusted: objects are named by their hash). Clean those up before starting.
+        marker = root / STATE_DIR / RUN_MARKER
+        if marker.exists():
+            remove_stale_temp_files(root, _written_folders(pipe))
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(f"{os.getpid()}\n")
         stat = StatCache(root)
         fp_key = f"fingerprints_v{FINGERPRINT_CACHE_VERSION}"
         import_fingerprints(stat.extra.get(fp_key, {}))
@@ -799,8 +808,24 @@ def run_pipeline(
                 resolver.stat.extra[fp_key] = fps
                 resolver.stat.dirty = True
             resolver.stat.save()
+        marker.unlink(missing_ok=True)  # reached only when the run was not interrupted
     report.wall_seconds = time.perf_counter() - t_start
     return report
+
+
+#: Marker file of a run in progress (under ``.strapcal/``).
+RUN_MARKER = "run-in-progress"
+
+
+def _written_folders(pipe: Pipeline) -> list[str]:
+    """The folders a run writes into: ``stages/`` and the publish folders."""
+    folders = {"stages"}
+    for decl in pipe.stages.values():
+        for template in decl.publish.values():
+            parent = os.path.dirname(template.replace("{unit}", "x"))
+            if parent and ".." not in parent.split("/"):
+                folders.add(parent)
+    return sorted(folders)
 
 
 # ---------------------------------------------------------------------------------------- status

@@ -21,7 +21,7 @@ import io
 import json
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -162,6 +162,23 @@ def atomic_write_bytes(path: Path, data: bytes, *, sync: bool = True) -> None:
         raise
     if sync:
         _fsync_dir(path.parent)
+
+
+def remove_stale_temp_files(root: Path, folders: Iterable[str]) -> int:
+    """Delete ``.tmp-*`` files left under ``folders`` (relative to ``root``) by a killed run.
+
+    Only safe while holding the project lock, when no other run can be writing. Returns the
+    number of files removed.
+    """
+    removed = 0
+    for folder in folders:
+        for dirpath, _dirnames, filenames in os.walk(os.path.join(root, folder)):
+            for fname in filenames:
+                if fname.startswith(TMP_PREFIX):
+                    with contextlib.suppress(FileNotFoundError):
+                        os.unlink(os.path.join(dirpath, fname))
+                        removed += 1
+    return removed
 
 
 def object_relpath(stage: str, digest: str, suffix: str) -> str:
