@@ -29,25 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from strapcal.fit.handheld import fit_handheld
-from strapcal.models import acc_inverse, gyr_inverse
+from strapcal.models import GYR_PARAMS, acc_inverse, gyr_inverse
 
 P_ACC = np.r_[1e-3, -2e-3, 5e-4, 0.05, -0.03, 0.08, 0.01, -0.005, 0.003, 0, 0, 0]
 Q_GYR = np.r_[2e-3, -1e-3, 3e-3, -2e-3, 1e-3, 4e-3, 0.5, -0.3, 0.2, 0.02, -0.01, 0.015]
 SNL = {"S_nl_x": 0.0, "S_nl_y": 0.0, "S_nl_z": 0.0}
-NAMES = (
-    "phi_xz",
-    "phi_yz",
-    "phi_zy",
-    "phi_xy",
-    "phi_yx",
-    "phi_zx",
-    "b_x",
-    "b_y",
-    "b_z",
-    "dS_x",
-    "dS_y",
-    "dS_z",
-)
+NAMES = GYR_PARAMS
 
 
 def _exp(phi: np.ndarray) -> np.ndarray:
