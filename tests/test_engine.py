@@ -340,6 +340,11 @@ def test_default_project_end_to_end(tmp_path: Path) -> None:
         "key"
     ]
     assert f"report@sim-0001 (cache key {key})" in html
+    # the lock records the simulator's protocol documents by digest, not in full
+    sim_params = yaml.safe_load((dest / "pipeline.lock").read_text())["instances"][
+        "simulate@sim-0001"
+    ]["params"]
+    assert "key_extra" not in sim_params and len(sim_params["key_extra_sha256"]) == 64
     assert (dest / "reports" / "fleet.html").is_file()
     lock = (dest / "pipeline.lock").read_bytes()
     again = api.run(project=dest, jobs=2, quiet=True)

@@ -31,6 +31,7 @@ __all__ = [
     "instance_key",
     "key_components",
     "library_versions",
+    "lock_params",
     "data_fingerprint",
     "export_fingerprints",
     "import_fingerprints",
@@ -203,6 +204,22 @@ def params_json(params: Any) -> dict[str, Any]:
     extra = getattr(params, "key_extra", None)
     if callable(extra):
         out = {"fields": out, "key_extra": _jsonable(extra())}
+    return out
+
+
+def lock_params(params: Mapping[str, Any]) -> dict[str, Any]:
+    """The params as recorded in pipeline.lock: :func:`params_json` with ``key_extra`` (whole
+    protocol and preset documents, kilobytes per instance) replaced by its sha256.
+
+    The key still covers the full content; the lock records what a reader compares, and a
+    changed digest still names the change (``param key_extra_sha256: ... -> ...``).
+    """
+    if "key_extra" not in params:
+        return dict(params)
+    out = {k: v for k, v in params.items() if k != "key_extra"}
+    out["key_extra_sha256"] = hashlib.sha256(
+        canonical_json(params["key_extra"]).encode()
+    ).hexdigest()
     return out
 
 

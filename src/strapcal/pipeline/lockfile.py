@@ -40,7 +40,7 @@ from strapcal.pipeline.store import STATE_DIR, atomic_write_bytes
 __all__ = ["LOCK_FILE", "LOCK_SCHEMA", "dump_lock", "project_lock", "read_lock", "read_lock_text"]
 
 LOCK_FILE = "pipeline.lock"
-LOCK_SCHEMA = 1
+LOCK_SCHEMA = 2  # 2: params' key_extra recorded as its sha256 (keys.lock_params)
 
 try:  # the C implementations are ~10x faster on large locks
     _Loader: Any = yaml.CSafeLoader

@@ -32,6 +32,7 @@ from strapcal.pipeline.keys import (
     instance_key,
     key_components,
     library_versions,
+    lock_params,
     params_json,
     stage_code,
     stage_json,
@@ -337,7 +338,7 @@ def why_changed(
     if entry is None:
         return ["never run (not in pipeline.lock)"]
     reasons: list[str] = []
-    old_p, new_p = _flat(entry.get("params", {})), _flat(comps["params"])
+    old_p, new_p = _flat(entry.get("params", {})), _flat(lock_params(comps["params"]))
     for k in sorted(set(old_p) | set(new_p)):
         if old_p.get(k, "<unset>") != new_p.get(k, "<unset>"):
             reasons.append(f"param {k}: {old_p.get(k, '<unset>')!r} -> {new_p.get(k, '<unset>')!r}")
@@ -378,7 +379,7 @@ def _lock_entry(
     entry: dict[str, Any] = {
         "key": key,
         "stage": comps["stage"],
-        "params": comps["params"],
+        "params": lock_params(comps["params"]),
         "code": comps["code"],
         "inputs": comps["inputs"],
         "sources": comps["sources"],
