@@ -15,6 +15,7 @@ import yaml
 import strapcal.api as api
 from engine_plugins.projects import cli, make_project, run_json, snapshot, write_pipeline
 from strapcal.errors import ConfigError
+from strapcal.pipeline.lockfile import LOCK_SCHEMA, compact, read_lock, read_lock_text
 
 ALL = {f"{s}@{u}" for s in ("src", "scaled", "report") for u in ("u1", "u2", "u3")} | {"summary"}
 
@@ -43,12 +44,19 @@ def test_two_fresh_processes_give_identical_bytes(tmp_path: Path) -> None:
 def test_lock_records_instances_and_metrics(tmp_path: Path) -> None:
     root = make_project(tmp_path)
     run_json(root, "--executor", "inline")
-    lock = yaml.safe_load((root / "pipeline.lock").read_text())
+    stored = yaml.safe_load((root / "pipeline.lock").read_text())
+    # what every instance of a stage shares is stored once, as a profile the entries name
+    assert stored["schema"] == LOCK_SCHEMA
+    assert len(stored["profiles"]) == 4  # src, scaled, report, summary
+    assert {e["profile"] for e in stored["instances"].values()} == set(stored["profiles"])
+    assert all("params" not in e and "code" not in e for e in stored["instances"].values())
+    lock = read_lock(root)  # the expanded form: each entry with its stage, params and code
     assert set(lock["instances"]) == ALL
     summary = lock["instances"]["summary"]
     assert summary["metrics"]["n_units"] == 3.0
     scaled = lock["instances"]["scaled@u1"]
     assert scaled["params"]["factor"] == 3.0 and scaled["params"]["tags"] == ["a", "b"]
+    assert scaled["stage"] == "toy.scale" and scaled["code"]
     assert scaled["inputs"]["readings"] == lock["instances"]["src@u1"]["outputs"]["readings"]
     assert set(lock["instances"]["src@u2"]["sources"]) == {"s1/a.bin", "s1/b.bin"}
     # metrics agree with the summary table actually stored
@@ -60,6 +68,71 @@ def test_lock_records_instances_and_metrics(tmp_path: Path) -> None:
     html = (root / "reports" / "u2.html").read_bytes()
     assert hashlib.sha256(html).hexdigest() == lock["instances"]["report@u2"]["outputs"]["html"]
     assert b"Unit 3 u2" in html
+
+
+def test_lock_profiles_split_when_a_targeted_run_changes_one_unit(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    run_json(root, "--executor", "inline")
+    toy = root / "toy.py"
+    toy.write_text(toy.read_text().replace('.alias("value")', '.alias("value") + 0.5'))
+    rep = run_json(root, "--executor", "inline", "scaled@u2")
+    assert "scaled@u2" in rep["executed"] and "scaled@u1" not in rep["executed"]
+    stored = yaml.safe_load((root / "pipeline.lock").read_text())
+    inst = stored["instances"]
+    # scaled@u2 ran with the new code, scaled@u1 still records the old: two profiles
+    assert inst["scaled@u1"]["profile"] != inst["scaled@u2"]["profile"]
+    assert inst["scaled@u1"]["profile"] == inst["scaled@u3"]["profile"]
+    lock = read_lock(root)
+    old, new = lock["instances"]["scaled@u1"], lock["instances"]["scaled@u2"]
+    assert old["stage"] == new["stage"] == "toy.scale" and old["code"] != new["code"]
+    reasons = json.loads(cli(root, "status", "--why", "--json").stdout)
+    stale = {s["instance"]: s for s in reasons if s["state"] != "up to date"}
+    assert "scaled@u1" in stale and "scaled@u2" not in stale
+
+
+def test_schema_2_lock_with_full_entries_still_reads(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    run_json(root, "--executor", "inline")
+    lock = read_lock(root)
+    full = {k: v for k, v in lock.items()}
+    full["schema"] = 2
+    full["instances"] = {
+        iid: {k: v for k, v in e.items() if k != "profile"} for iid, e in lock["instances"].items()
+    }
+    text = yaml.safe_dump(full, sort_keys=True)
+    old = read_lock_text(text)
+    assert old["instances"]["scaled@u1"]["params"] == lock["instances"]["scaled@u1"]["params"]
+    # re-stored, it gets the profiles of the current schema with the same ids
+    assert compact(old)["profiles"].keys() == compact(lock)["profiles"].keys()
+    # a lock entry naming a profile the document does not hold is refused
+    stored = yaml.safe_load((root / "pipeline.lock").read_text())
+    stored["profiles"].pop(stored["instances"]["src@u1"]["profile"])
+    with pytest.raises(ConfigError, match=r"names profile .* which the lock does not hold"):
+        read_lock_text(yaml.safe_dump(stored))
+
+
+def test_record_index_is_only_an_accelerator(tmp_path: Path) -> None:
+    root = make_project(tmp_path)
+    run_json(root, "--executor", "inline")
+    index = root / ".strapcal" / "records-index.json"
+    data = json.loads(index.read_bytes())
+    lock = read_lock(root)
+    # it holds exactly the records of the lock's entries, equal to their files
+    assert set(data["records"]) == {e["key"] for e in lock["instances"].values()}
+    key = lock["instances"]["scaled@u1"]["key"]
+    on_disk = json.loads((root / ".strapcal" / "runs" / f"{key}.json").read_bytes())
+    assert data["records"][key] == on_disk
+    # lost or garbage: the records are read from their files, nothing reruns
+    index.unlink()
+    assert run_json(root, "--executor", "inline")["executed"] == []
+    assert index.is_file()
+    index.write_bytes(b"{not json")
+    assert run_json(root, "--executor", "inline")["executed"] == []
+    # an index naming an object that is gone: verified, recomputed, not trusted
+    data = json.loads(index.read_bytes())
+    data["records"][key]["outputs"]["readings"]["path"] = "stages/scaled/00/missing.parquet"
+    index.write_text(json.dumps(data))
+    assert run_json(root, "--executor", "inline")["executed"] == ["scaled@u1"]
 
 
 def test_param_change_reruns_exactly_downstream_and_switch_back_is_a_hit(tmp_path: Path) -> None:
@@ -341,9 +414,7 @@ def test_default_project_end_to_end(tmp_path: Path) -> None:
     ]
     assert f"report@sim-0001 (cache key {key})" in html
     # the lock records the simulator's protocol documents by digest, not in full
-    sim_params = yaml.safe_load((dest / "pipeline.lock").read_text())["instances"][
-        "simulate@sim-0001"
-    ]["params"]
+    sim_params = read_lock(dest)["instances"]["simulate@sim-0001"]["params"]
     assert "key_extra" not in sim_params and len(sim_params["key_extra_sha256"]) == 64
     assert (dest / "reports" / "fleet.html").is_file()
     lock = (dest / "pipeline.lock").read_bytes()

@@ -111,11 +111,11 @@ def check_lock(project: Path | None) -> None:
     from pathlib import Path
 
     from strapcal.errors import ConfigError
-    from strapcal.pipeline.lockfile import LOCK_FILE, read_lock
+    from strapcal.pipeline.lockfile import LOCK_FILE, lock_is_current, read_lock
 
     root = Path(".") if project is None else Path(project)
     path = root / LOCK_FILE
-    if not path.is_file() or not (root / "pipeline.yaml").is_file():
+    if not path.is_file() or not (root / "pipeline.yaml").is_file() or lock_is_current(root):
         return
     fix = (
         f"restore it ('git checkout {LOCK_FILE}') or delete it and run 'strapcal run' to "

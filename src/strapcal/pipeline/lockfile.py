@@ -2,20 +2,29 @@
 
 ``pipeline.lock`` is sorted YAML, written only by the driver, atomically, at the end of a run::
 
-    schema: 1
-    key_scheme: 1
+    schema: 3
+    key_scheme: 2
     libraries: {numpy: '2.1', ...}
     strapcal: 0.1.0
+    profiles:                        # what every instance of a stage shares, stored once
+      <profile id>:
+        stage: fit.triad_lm          # registered stage name
+        params: {...}                # resolved params (key_extra as its sha256)
+        code: {module: fingerprint}
     instances:
       fit@imu-001:
+        profile: <profile id>
         key: <sha256>
-        stage: fit.triad_lm            # registered stage name
-        params: {...}                  # resolved params (key_extra included)
-        code: {module: fingerprint}
         inputs: {role: hash | [hashes]}
         sources: {relpath: hash}
         outputs: {name: hash}
-        metrics: {metric: value}       # only for stages with a 'metrics' output
+        metrics: {metric: value}     # only for stages with a 'metrics' output
+
+A profile id is the first 16 hex digits of the sha256 of the profile's canonical JSON, so equal
+profiles are stored once however many units share them, and instances of one stage that ran
+with different code or params (a targeted run after an edit) simply name different profiles.
+:func:`read_lock` returns the expanded form, each entry carrying its profile's ``stage``,
+``params`` and ``code``; schema-2 locks (entries written out in full) read the same way.
 
 The project lock is ``fcntl.flock`` on ``.strapcal/lock``: the kernel releases it when the holder
 dies, so a lock left by a killed run is never stale; the pid written into it is informational.
@@ -24,8 +33,10 @@ dies, so a lock left by a killed run is never stale; the pid written into it is 
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
+import re
 import sys
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -37,10 +48,24 @@ import yaml
 from strapcal.errors import ConfigError
 from strapcal.pipeline.store import STATE_DIR, atomic_write_bytes
 
-__all__ = ["LOCK_FILE", "LOCK_SCHEMA", "dump_lock", "project_lock", "read_lock", "read_lock_text"]
+__all__ = [
+    "LOCK_FILE",
+    "LOCK_SCHEMA",
+    "compact",
+    "dump_lock",
+    "expand",
+    "lock_is_current",
+    "profile_id",
+    "project_lock",
+    "read_lock",
+    "read_lock_text",
+]
 
 LOCK_FILE = "pipeline.lock"
-LOCK_SCHEMA = 2  # 2: params' key_extra recorded as its sha256 (keys.lock_params)
+LOCK_SCHEMA = 3  # 2: key_extra recorded as its sha256; 3: per-stage parts stored once (profiles)
+
+#: Entry fields stored in the entry's profile.
+PROFILE_FIELDS = ("stage", "params", "code")
 
 try:  # the C implementations are ~10x faster on large locks
     _Loader: Any = yaml.CSafeLoader
@@ -54,10 +79,72 @@ class _NoAliasDumper(_Dumper):  # type: ignore[misc, valid-type]
         return True
 
 
-def dump_lock(doc: Mapping[str, Any]) -> str:
-    """Serialise a lock document (sorted keys, block style, no YAML anchors)."""
+def profile_id(profile: Mapping[str, Any]) -> str:
+    """The id of a profile (``stage``, ``params``, ``code``): 16 hex digits of its sha256."""
+    text = json.dumps(dict(profile), sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def compact(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """The stored form of an (expanded) lock document: shared parts moved into ``profiles``.
+
+    An entry's ``profile`` field, when present, must be the id of its stage, params and code
+    (the driver computes it once per stage); entries without one get it computed here.
+    """
+    profiles: dict[str, Any] = {}
+    entries: dict[str, Any] = {}
+    for iid, entry in doc.get("instances", {}).items():
+        pid = entry.get("profile")
+        if pid is None or pid not in profiles:
+            prof = {f: entry[f] for f in PROFILE_FIELDS if f in entry}
+            pid = pid or profile_id(prof)
+            profiles.setdefault(pid, prof)
+        slim = {k: v for k, v in entry.items() if k not in PROFILE_FIELDS}
+        slim["profile"] = pid
+        entries[iid] = slim
+    out = {k: v for k, v in doc.items() if k not in ("instances", "profiles")}
+    out["schema"] = LOCK_SCHEMA
+    out["profiles"] = profiles
+    out["instances"] = entries
+    return out
+
+
+def expand(doc: dict[str, Any], *, source: str = LOCK_FILE) -> dict[str, Any]:
+    """The in-memory form of a stored lock: each entry with its profile's fields (shared dicts).
+
+    An entry naming a profile the document does not hold is a damaged lock (:class:`ConfigError`).
+    """
+    profiles = doc.pop("profiles", None) or {}
+    if not isinstance(profiles, dict):
+        raise ConfigError(f"{source}: not a strapcal lock file ('profiles' is not a mapping)")
+    for iid, entry in doc["instances"].items():
+        if not isinstance(entry, dict):
+            raise ConfigError(
+                f"{source}: not a strapcal lock file (entry {iid!r} is not a mapping)"
+            )
+        pid = entry.get("profile")
+        if pid is None:
+            continue  # schema 2: written out in full
+        prof = profiles.get(pid)
+        if not isinstance(prof, dict):
+            raise ConfigError(
+                f"{source}: entry {iid!r} names profile {pid!r}, which the lock does not hold"
+            )
+        entry.update(prof)
+    return doc
+
+
+def dump_lock(doc: Mapping[str, Any], *, stored: bool = False) -> str:
+    """Serialise a lock document (sorted keys, block style, no YAML anchors).
+
+    ``doc`` is the expanded form and is compacted first, unless ``stored`` says it already is.
+    """
     text: str = yaml.dump(
-        dict(doc), Dumper=_NoAliasDumper, sort_keys=True, default_flow_style=False, width=1000
+        dict(doc) if stored else compact(doc),
+        Dumper=_NoAliasDumper,
+        sort_keys=True,
+        default_flow_style=False,
+        width=1000,
     )
     return text
 
@@ -75,7 +162,7 @@ def read_lock_text(text: str, *, source: str = LOCK_FILE) -> dict[str, Any]:
     if not isinstance(doc, dict) or not isinstance(doc.get("instances", {}), dict):
         raise ConfigError(f"{source}: not a strapcal lock file (no 'instances' mapping)")
     doc.setdefault("instances", {})
-    return doc
+    return expand(doc, source=source)
 
 
 _MIRROR = "lock.json"
@@ -101,7 +188,7 @@ def read_lock(root: Path) -> dict[str, Any]:
     try:
         mirror = json.loads((root / STATE_DIR / _MIRROR).read_bytes())
         if mirror.get("stat") == sig and isinstance(mirror.get("doc"), dict):
-            doc: dict[str, Any] = mirror["doc"]
+            doc: dict[str, Any] = expand(mirror["doc"])
             return doc
     except (FileNotFoundError, ValueError, AttributeError):
         pass
@@ -109,8 +196,27 @@ def read_lock(root: Path) -> dict[str, Any]:
     return read_lock_text(text)
 
 
+def lock_is_current(root: Path) -> bool:
+    """Whether pipeline.lock is, unchanged, the one the driver last wrote (so it parses).
+
+    Only the head of the JSON mirror is read: its first field is the lock's (size, mtime_ns,
+    inode) at writing time.
+    """
+    sig = _sig(root / LOCK_FILE)
+    if sig is None:
+        return False
+    try:
+        with open(root / STATE_DIR / _MIRROR, "rb") as fh:
+            head = fh.read(256)
+    except OSError:
+        return False
+    m = re.match(rb'\{"stat":\[(\d+),(\d+),(\d+)\],"doc":', head)
+    return m is not None and [int(g) for g in m.groups()] == sig
+
+
 def write_lock_text(root: Path, text: str, *, doc: Mapping[str, Any] | None = None) -> None:
-    """Atomically replace pipeline.lock (and its JSON mirror when ``doc`` is given)."""
+    """Atomically replace pipeline.lock (and its JSON mirror when ``doc``, the stored form that
+    ``text`` serialises, is given)."""
     atomic_write_bytes(root / LOCK_FILE, text.encode("utf-8"))
     if doc is not None:
         mirror = {"stat": _sig(root / LOCK_FILE), "doc": doc}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import difflib
+import json
 import os
 import sys
 import time
@@ -37,7 +38,15 @@ from strapcal.pipeline.keys import (
     stage_code,
     stage_json,
 )
-from strapcal.pipeline.lockfile import LOCK_FILE, LOCK_SCHEMA, dump_lock, project_lock, read_lock
+from strapcal.pipeline.lockfile import (
+    LOCK_FILE,
+    LOCK_SCHEMA,
+    compact,
+    dump_lock,
+    profile_id,
+    project_lock,
+    read_lock,
+)
 from strapcal.pipeline.lockfile import write_lock_text as _write_lock_text
 from strapcal.pipeline.store import (
     STATE_DIR,
@@ -174,17 +183,77 @@ class _Resolved:
     record: dict[str, Any] | None
 
 
+class _RecordIndex:
+    """The run records of the instances in pipeline.lock, in one file read once per run.
+
+    Each run record stays a file of its own (``.strapcal/runs/<key>.json``, the source of
+    truth); the index only spares a no-op run thousands of small reads. An indexed record
+    equals its file (both are written together and a key's record never changes meaning), and
+    whatever a record names is verified against the stat cache before it is trusted, so a
+    stale or lost index costs at most a recompute. It is rewritten at the end of a run to hold
+    exactly the records of the lock's entries.
+    """
+
+    FILE = "records-index.json"
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.path = os.path.join(root, STATE_DIR, self.FILE)
+        self.records: dict[str, dict[str, Any]] = {}
+        try:
+            with open(self.path, "rb") as fh:
+                data = json.loads(fh.read())
+            if isinstance(data, dict) and data.get("schema") == RECORD_INDEX_SCHEMA:
+                self.records = data.get("records", {})
+        except (FileNotFoundError, ValueError):
+            pass
+        self.dirty = False
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        rec = self.records.get(key)
+        if rec is None:
+            rec = read_record(self.root, key)
+            if rec is not None:
+                self.records[key] = rec
+                self.dirty = True
+        return rec
+
+    def put(self, key: str) -> None:
+        """Index the record just written for ``key`` (read back: one format, one writer)."""
+        rec = read_record(self.root, key)
+        if rec is not None:
+            self.records[key] = rec
+            self.dirty = True
+
+    def save(self, keep: Iterable[str]) -> None:
+        wanted = set(keep)
+        if set(self.records) != wanted:
+            self.records = {k: v for k, v in self.records.items() if k in wanted}
+            self.dirty = True
+        if self.dirty:
+            data = {"schema": RECORD_INDEX_SCHEMA, "records": self.records}
+            atomic_write_bytes(
+                Path(self.path), json.dumps(data, separators=(",", ":")).encode(), sync=False
+            )
+            self.dirty = False
+
+
+RECORD_INDEX_SCHEMA = 1
+
+
 class _Resolver:
     """Computes keys and checks the cache, with per-stage caching of code and params."""
 
     def __init__(self, pipe: Pipeline, instances: Mapping[str, Instance], stat: StatCache) -> None:
         self.pipe = pipe
+        self.records = _RecordIndex(pipe.root)
         self.instances = instances
         self.stat = stat
         self._code: dict[str, dict[str, str]] = {}
         self._params: dict[str, Any] = {}
         self._params_text: dict[str, str] = {}
         self._stage_text: dict[str, str] = {}
+        self._profile: dict[str, tuple[str, dict[str, Any]]] = {}
         self._protocols: dict[str, tuple[str, str]] | None = None
         self.root_s = str(pipe.root)
 
@@ -203,6 +272,17 @@ class _Resolver:
         if decl.name not in self._params_text:
             self._params_text[decl.name] = canonical_json(self.params(decl))
         return self._params_text[decl.name]
+
+    def lock_profile(self, decl: StageDecl, comps: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
+        """The stage's lock profile (stage, params as locked, code) and its id, once per stage."""
+        if decl.name not in self._profile:
+            prof = {
+                "stage": comps["stage"],
+                "params": lock_params(comps["params"]),
+                "code": comps["code"],
+            }
+            self._profile[decl.name] = (profile_id(prof), prof)
+        return self._profile[decl.name]
 
     def _hash(self, rel: str, st: os.stat_result | None = None) -> str:
         digest = self.stat.hash(rel, st=st)
@@ -286,7 +366,7 @@ class _Resolver:
         key = instance_key(
             comps, params_json=self.params_json(decl), stage_json=self._stage_text[decl.name]
         )
-        return _Resolved(key, comps, sources, task_inputs, read_record(self.pipe.root, key))
+        return _Resolved(key, comps, sources, task_inputs, self.records.get(key))
 
     def failures_object(self, failures: Mapping[str, str]) -> ObjectRef:
         """Store the ``failures`` table (unit, stage, instance, error) as an object."""
@@ -374,13 +454,17 @@ def why_changed(
 
 
 def _lock_entry(
-    comps: Mapping[str, Any], key: str, outs: Mapping[str, ObjectRef], metrics: Mapping[str, float]
+    profile: tuple[str, Mapping[str, Any]],
+    comps: Mapping[str, Any],
+    key: str,
+    outs: Mapping[str, ObjectRef],
+    metrics: Mapping[str, float],
 ) -> dict[str, Any]:
+    pid, prof = profile
     entry: dict[str, Any] = {
         "key": key,
-        "stage": comps["stage"],
-        "params": lock_params(comps["params"]),
-        "code": comps["code"],
+        "profile": pid,
+        **prof,
         "inputs": comps["inputs"],
         "sources": comps["sources"],
         "outputs": {n: r.hash for n, r in outs.items()},
@@ -514,8 +598,9 @@ def _write_lock(root: Path, stat: StatCache, doc: dict[str, Any]) -> bool:
         and stat.extra.get("lock_stat") == sig
     ):
         return False
-    text = dump_lock(doc)
-    _write_lock_text(root, text, doc=doc)
+    stored = compact(doc)
+    text = dump_lock(stored, stored=True)
+    _write_lock_text(root, text, doc=stored)
     st = os.stat(root / LOCK_FILE)
     stat.extra["lock_digest"] = digest
     stat.extra["lock_stat"] = [st.st_size, st.st_mtime_ns, st.st_ino]
@@ -688,7 +773,11 @@ def run_pipeline(
                             outputs[iid] = refs
                             metrics_of[iid] = dict(res.record.get("metrics", {}))
                             new_entries[iid] = _lock_entry(
-                                res.components, res.key, refs, metrics_of[iid]
+                                resolver.lock_profile(inst.decl, res.components),
+                                res.components,
+                                res.key,
+                                refs,
+                                metrics_of[iid],
                             )
                             report.cached.append(iid)
                             waiting.pop(iid)
@@ -737,10 +826,15 @@ def run_pipeline(
                             write_record(
                                 root, res.key, instance=iid, outputs=refs, metrics=result.metrics
                             )
+                            resolver.records.put(res.key)
                             outputs[iid] = refs
                             metrics_of[iid] = result.metrics
                             new_entries[iid] = _lock_entry(
-                                res.components, res.key, refs, result.metrics
+                                resolver.lock_profile(instances[iid].decl, res.components),
+                                res.components,
+                                res.key,
+                                refs,
+                                result.metrics,
                             )
                             report.executed.append(iid)
                             report.stage_seconds[iid] = result.stage_seconds
@@ -799,11 +893,9 @@ def run_pipeline(
                         )
                     except (OSError, ConfigError) as exc:
                         report.failed.setdefault(iid, f"publish failed: {exc}")
-            report.lock_written = _write_lock(
-                root,
-                resolver.stat,
-                _lock_doc(lambda: read_lock(root), instances, new_entries, dropped),
-            )
+            lock_doc = _lock_doc(lambda: read_lock(root), instances, new_entries, dropped)
+            report.lock_written = _write_lock(root, resolver.stat, lock_doc)
+            resolver.records.save(e["key"] for e in lock_doc["instances"].values())
             fps = export_fingerprints()
             if resolver.stat.extra.get(fp_key) != fps:
                 resolver.stat.extra[fp_key] = fps
