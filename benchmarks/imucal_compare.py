@@ -5,8 +5,13 @@ Real session (../shared/data/imucal_ferraris_session, 102.4 Hz): imucal's
 models coincide (accelerometer matrix ``K_a R_a``, gyro bias, ``K_ga``, gyro matrix ``K_g R_g``)
 they must agree; the accelerometer bias differs by design (all poses vs one pair per axis).
 
-Simulated Ferraris sessions (known truth): RMS accelerometer bias error of both; ours is expected
-to be sqrt(3) lower.
+Simulated Ferraris sessions (known truth): RMS accelerometer bias error of both. Each pose holds
+``N`` samples with white noise ``sd_a`` per axis. strapcal's bias is the mean of the six pose means
+(the least-squares and minimum-variance unbiased estimate for this design, error ``sd_a /
+sqrt(6 N)`` per axis); imucal's uses one up/down pair per axis (``sd_a / sqrt(2 N)``). The expected
+ratio is therefore exactly sqrt(3), and no estimator can beat ``sd_a / sqrt(6 N)`` with these
+poses alone, so the run reports each RMSE against its prediction as well as the ratio with a
+bootstrap interval.
 
 Usage: ``python benchmarks/imucal_compare.py [--quick]``; writes
 ``benchmarks/results/imucal_compare.json``. Needs ``pip install imucal``.
@@ -29,7 +34,10 @@ Q_GYR = np.r_[3e-3, -2e-3, 1e-3, 2e-3, -1e-3, 4e-3, 0.8, -0.5, 0.3, 0.03, -0.02,
 COLS = ["gyr_x", "gyr_y", "gyr_z", "acc_x", "acc_y", "acc_z"]
 
 
-def simulate(seed: int, fs: float = 100.0, sd_a: float = 0.02, sd_g: float = 0.1):  # type: ignore[no-untyped-def]
+SD_A = 0.02  # accelerometer white noise per axis [m/s^2]
+
+
+def simulate(seed: int, fs: float = 100.0, sd_a: float = SD_A, sd_g: float = 0.1):  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     g = 9.81
     fa, fg, sections, i = [], [], {}, 0
@@ -70,6 +78,7 @@ def _imucal(acc, gyr, sections, fs):  # type: ignore[no-untyped-def]
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--runs", type=int, default=1000, help="simulated sessions (default 1000)")
     a = ap.parse_args()
     try:
         import imucal
@@ -99,7 +108,7 @@ def main() -> None:
         }
     else:
         res["real"] = "not found: ../shared/data/imucal_ferraris_session"
-    runs = 20 if a.quick else 1000
+    runs = 20 if a.quick else a.runs
     e_ours, e_imu = [], []
     true_b = acc_inverse(P_ACC, np.zeros((1, 3)))[0]
     for s in range(runs):
@@ -114,7 +123,12 @@ def main() -> None:
     boot = np.random.default_rng(np.random.SeedSequence(1))
     idx = boot.integers(0, runs, size=(2000, runs))
     ratios = np.sqrt(ei[idx].mean(axis=(1, 2)) / eo[idx].mean(axis=(1, 2)))
+    n_pose = sections["x_p"][1] - sections["x_p"][0]
+    pred_ours, pred_imu = SD_A / np.sqrt(6 * n_pose), SD_A / np.sqrt(2 * n_pose)
     res["simulated"] = {"runs": runs, "acc_bias_rmse_ours": r_ours, "acc_bias_rmse_imucal": r_imu,
+                        "predicted_rmse_ours": pred_ours, "predicted_rmse_imucal": pred_imu,
+                        "ours_over_predicted": r_ours / pred_ours,
+                        "imucal_over_predicted": r_imu / pred_imu,
                         "ratio": r_imu / r_ours, "ratio_95ci": np.percentile(ratios, [2.5, 97.5]).tolist(),
                         "target_ratio": float(np.sqrt(3))}  # fmt: skip
     print(json.dumps(res, indent=2))
