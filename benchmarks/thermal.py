@@ -5,8 +5,13 @@ chamber plateaus with the stated standard error, and fits the temperature model.
 
 - how often the chosen order equals the true order (target >= 90 %),
 - the coverage of the stated 95 % intervals of the temperature coefficients,
-- the audit's detection rate for a bias jump of 3 and 5 sigma and its false-alarm rate on a
-  fleet with no drift (target <= 1 % per check).
+- the drift audit on a synthetic fleet of accelerometer triads (12 parameters, 4 families per
+  unit, 6 sessions each at 25 C, stated se 2 mm/s^2 and the same true scatter): the per-unit
+  false-alarm rate with no drift (target <= 1 % at the default ``alpha = 0.01``) with a 95 %
+  Wilson interval, the per-check rates (history rows flagged; per-parameter ``|z| > 2.576``), and
+  the per-unit detection rate of a jump of 3 and 5 sigma on ``b_x, b_y, b_z`` and of 3 sigma on
+  ``b_x`` alone. Sigma is the audit's own standard deviation of (latest - history mean),
+  ``sqrt(se_latest^2 + s_hist^2 / m)``, read back per unit and parameter from the quiet audit.
 
 Usage: ``python benchmarks/thermal.py [--quick]``; writes ``benchmarks/results/thermal.json``.
 """
@@ -16,11 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
 
-from strapcal.audit import audit_fleet, build_registry
+from strapcal.audit import audit_fleet, build_registry, flagged_units
 from strapcal.schemas import COEFFICIENTS, SESSIONS
 from strapcal.thermal import fit_polynomial
 
@@ -47,33 +53,47 @@ def order_trials(rng: np.random.Generator, trials: int, temps: np.ndarray) -> di
     return {"order_correct": hits / trials, "coverage_95": covered / max(total, 1)}
 
 
-def _fleet(
-    rng: np.random.Generator, n_units: int, n_sessions: int, jump_sigma: float
-) -> pl.DataFrame:
-    rows = []
-    for u in range(n_units):
-        base = rng.normal(0.05, 0.01)
-        for s in range(n_sessions):
-            v = base + rng.normal(0.0, SE)
-            if jump_sigma and s == n_sessions - 1:
-                v += jump_sigma * SE
-            rows.append((f"u{u:04d}", f"s{s}", v))
+BIASES = ("b_x", "b_y", "b_z")
+TRIAD = (*BIASES, "dS_x", "dS_y", "dS_z", "theta_yz", "theta_xy", "theta_zx")
+TRIAD += ("S_nl_x", "S_nl_y", "S_nl_z")
+JUMPS: tuple[tuple[float, tuple[str, ...]], ...] = ((3.0, BIASES), (5.0, BIASES), (3.0, ("b_x",)))
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion ``k / n``."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, float(centre - half)), min(1.0, float(centre + half)))
+
+
+def _fleet(rng: np.random.Generator, n_units: int, n_sessions: int) -> pl.DataFrame:
+    """REGISTRY of ``n_units`` triads: per-unit true values, session noise ``SE``, no drift."""
+    n_p = len(TRIAD)
+    n = n_units * n_sessions * n_p
+    unit_i = np.repeat(np.arange(n_units), n_sessions * n_p)
+    sess_i = np.tile(np.repeat(np.arange(n_sessions), n_p), n_units)
+    par_i = np.tile(np.arange(n_p), n_units * n_sessions)
+    base = rng.normal(0.05, 0.01, (n_units, n_p))
     coef = pl.DataFrame(
         {
-            "unit": [r[0] for r in rows],
-            "session": [r[1] for r in rows],
+            "unit": np.array([f"u{u:04d}" for u in range(n_units)])[unit_i],
+            "session": np.array([f"s{s}" for s in range(n_sessions)])[sess_i],
             "sensor": "acc",
             "method": "triad_lm",
-            "parameter": "b_x",
-            "value": [r[2] for r in rows],
+            "parameter": np.array(TRIAD)[par_i],
+            "value": base[unit_i, par_i] + rng.normal(0.0, SE, n),
             "se": SE,
-            "uom": "m/s^2",
+            "uom": "",
             "observable": True,
             "temp_c": 25.0,
         }
     ).cast(pl.Schema(COEFFICIENTS))
     sess = (
         coef.select("unit", "session")
+        .unique(maintain_order=True)
         .with_columns(
             (
                 pl.lit("2026-0")
@@ -93,13 +113,44 @@ def _fleet(
     return build_registry({"fit.acc_triad": coef}, sess)
 
 
-def audit_trials(rng: np.random.Generator, n_units: int, n_sessions: int) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for jump in (0.0, 3.0, 5.0):
-        audit = audit_fleet(_fleet(rng, n_units, n_sessions, jump))
-        rate = audit.filter(pl.col("check") == "history")["flagged"].mean()
-        key = "false_alarm_rate" if jump == 0 else f"detect_{jump:g}sigma"
-        out[key] = float(rate) if rate is not None else float("nan")
+def _rate(k: int, n: int) -> dict[str, Any]:
+    return {"k": k, "n": n, "rate": k / n if n else float("nan"), "ci95": wilson(k, n)}
+
+
+def audit_trials(rng: np.random.Generator, n_units: int, n_sessions: int) -> dict[str, Any]:
+    reg = _fleet(rng, n_units, n_sessions)
+    quiet = audit_fleet(reg)
+    hist = quiet.filter(pl.col("check") == "history")
+    out: dict[str, Any] = {
+        "units": n_units,
+        "sessions": n_sessions,
+        "families_per_unit": sorted(set(hist["n_families"].to_list())),
+        "false_alarm_per_unit": _rate(len(flagged_units(quiet)), n_units),
+        "flagged_rows_per_check": _rate(int(hist["flagged"].sum()), hist.height),
+        "z_beyond_2576_per_check": _rate(int((hist["z"].abs() > 2.576).sum()), hist.height),
+    }
+    sigma = hist.select(
+        "unit", "parameter", ((pl.col("value") - pl.col("reference")) / pl.col("z")).alias("sig")
+    )
+    last = f"s{n_sessions - 1}"
+    for js, moved in JUMPS:
+        jumped = (
+            reg.join(sigma, on=["unit", "parameter"], how="left")
+            .with_columns(
+                pl.when((pl.col("session") == last) & pl.col("parameter").is_in(list(moved)))
+                .then(pl.col("value") + js * pl.col("sig"))
+                .otherwise(pl.col("value"))
+                .alias("value")
+            )
+            .drop("sig")
+        )
+        res = audit_fleet(jumped)
+        rows = res.filter((pl.col("check") == "history") & pl.col("parameter").is_in(list(moved)))
+        key = f"jump_{js:g}sigma_" + ("b_xyz" if moved == BIASES else "+".join(moved))
+        out[key] = {
+            "detection_per_unit": _rate(len(flagged_units(res)), n_units),
+            "moved_rows_flagged_per_check": _rate(int(rows["flagged"].sum()), rows.height),
+        }
     return out
 
 
@@ -114,14 +165,36 @@ def main() -> None:
     for n_temps in (5, 7, 9):
         temps = np.linspace(-10.0, 60.0, n_temps)
         results[f"plateaus_{n_temps}"] = order_trials(rng, trials, temps)
-    results["audit_6_sessions"] = audit_trials(rng, n_units, 6)
+    audit = audit_trials(rng, n_units, 6)
     print(f"{'case':<22}{'metric':<22}{'value':>10}")
     for case, metrics in results.items():
         for name, value in metrics.items():
             print(f"{case:<22}{name:<22}{value:>10.4f}")
+
+    def line(r: dict[str, Any]) -> str:
+        lo, hi = r["ci95"]
+        return f"{r['k']}/{r['n']} = {r['rate']:.2%} (95 % CI {lo:.2%}..{hi:.2%})"
+
+    print(
+        f"drift audit: {n_units} units x 6 sessions, {audit['families_per_unit']} families per "
+        "unit, alpha 0.01 per unit"
+    )
+    print(f"  no drift: units flagged {line(audit['false_alarm_per_unit'])}")
+    print(f"            history rows flagged {line(audit['flagged_rows_per_check'])}")
+    print(f"            |z| > 2.576 {line(audit['z_beyond_2576_per_check'])}")
+    for key, v in audit.items():
+        if key.startswith("jump_"):
+            print(f"  {key}: units flagged {line(v['detection_per_unit'])}")
+    load = Path("/proc/loadavg").read_text().split()[:3]
+    print(f"load average: {' '.join(load)}")
     out = Path(__file__).resolve().parent / "results"
     out.mkdir(exist_ok=True)
-    (out / "thermal.json").write_text(json.dumps({"trials": trials, "results": results}, indent=2))
+    (out / "thermal.json").write_text(
+        json.dumps(
+            {"trials": trials, "results": results, "audit_6_sessions": audit, "loadavg": load},
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

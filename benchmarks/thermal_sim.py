@@ -3,29 +3,38 @@
 Each trial simulates one unit of the ``paper`` preset in the ``eighteen_position`` protocol at
 several chamber temperatures, runs ``segment.detect`` -> ``fit.acc_triad`` (``triad_lm``, nominal
 per-axis conversion) -> ``thermal.fit`` and compares the fitted temperature polynomials of the
-twelve accelerometer triad parameters with the simulator's truth.
+twelve accelerometer triad parameters with the simulator's truth. Gyro trials also record the
+``eighteen_rate`` rate table at each temperature and run ``fit.gyr_triad`` (``triad_lm``, vector
+residual: the accelerometer fit of the nearest temperature is the gravity reference, as in the
+example pipeline), so the twelve gyro triad parameters get temperature models too.
 
 Truth. The simulator moves each triad parameter as ``p(T) = p + tc1 dT + tc2 dT^2`` (``dT = T -
-t_ref``). A trial fixes the true order of the biases and scale factors (0, 1 or 2 in turn) by
-setting ``tc1``/``tc2`` to zero or to ``+-U(0.5, 1.5)`` times the preset's spread; angles and
-``S_nl`` have no temperature coefficient in the preset (true order 0). The fit converts raw data
-with the nominal sensor conversion, so the truth it estimates is the exactly equivalent triad
-(:func:`strapcal.sim.equivalent_triad`) at each temperature; with ``S_nl`` independent of
-temperature that map is affine, and the true polynomial in the nominal frame has the same order.
+t_ref``). A trial fixes the true order of the biases and scale factors of both triads (0, 1 or 2
+in turn) by setting ``tc1``/``tc2`` to zero or to ``+-U(0.5, 1.5)`` times the preset's spread;
+angles and ``S_nl`` have no temperature coefficient in the preset (true order 0). The fit converts
+raw data with the nominal sensor conversion, so the truth it estimates is the exactly equivalent
+triad (:func:`strapcal.sim.equivalent_triad`) at each temperature; with ``S_nl`` and the per-axis
+conversion independent of temperature that map is affine, and the true polynomial in the nominal
+frame has the same order (for the gyro the map is ``b' = (b + c)/a``, ``1 + dS' = (1 + dS)/a``).
 
-Reported: the fraction of (trial, parameter) pairs whose chosen order equals the true order
-(target >= 90 %), and the coverage of the stated 95 % intervals ``|a_k - a_k,true| <= 1.96 se``
-over every coefficient of every fit whose order is at least the true order.
+Reported, separately for the accelerometer and the gyro: the fraction of (trial, parameter) pairs
+whose chosen order equals the true order (target >= 90 %), and the coverage of the stated 95 %
+intervals ``|a_k - a_k,true| <= 1.96 se`` over every coefficient of every fit whose order is at
+least the true order.
 
 Drift audit. A fleet of units with four sessions each at 25 C and no drift gives the false-alarm
-rate of the ``history`` check (per check and per unit). Sigma there means the audit's own
-standard deviation of the difference between the latest calibration and the history mean,
-``sigma = sqrt(se_latest^2 + s_hist^2 / m)`` (``m = 3`` earlier sessions). The last session is
-then simulated again with the same noise and a bias jump of ``3 sigma`` (and ``5 sigma``) on
-``b_x, b_y, b_z``; reported are the detection rates per check and per unit.
+rate of the per-unit drift decision (``fleet.audit`` with its default ``alpha = 0.01``; target
+<= 1 % of units, with a 95 % Wilson interval), and, for reference, the per-check rates: the
+share of history rows flagged by the rule and the share of per-parameter ``|z| > 2.576`` (what a
+per-parameter 1 % test would flag). Sigma means the audit's own standard deviation of the
+difference between the latest calibration and the history mean,
+``sigma = sqrt(se_latest^2 + s_hist^2 / m)`` (``m = 3`` earlier sessions), read back from the
+quiet audit per unit and bias. The last session is then simulated again with the same noise and
+a bias jump of 3 and 5 sigma on ``b_x, b_y, b_z`` together, and of 3 sigma on ``b_x`` alone;
+reported are the detection rates per unit (with Wilson intervals) and per check.
 
-Usage: ``python benchmarks/thermal_sim.py [--quick] [--trials N] [--units N]``; writes
-``benchmarks/results/thermal_sim.json``.
+Usage: ``python benchmarks/thermal_sim.py [--quick] [--trials N] [--gyro-trials N] [--units N]``;
+writes ``benchmarks/results/thermal_sim.json``.
 """
 
 from __future__ import annotations
@@ -55,6 +64,24 @@ from strapcal.sim.session import SimOptions
 TEMPS = (-10.0, 5.0, 20.0, 35.0, 50.0, 65.0)
 RATE_HZ = 50.0
 THERMAL_PARAMS = ("b_x", "b_y", "b_z", "dS_x", "dS_y", "dS_z")
+BIASES = ("b_x", "b_y", "b_z")
+#: Drift jumps: (size in the audit's sigma, parameters moved together).
+JUMPS: tuple[tuple[float, tuple[str, ...]], ...] = ((3.0, BIASES), (5.0, BIASES), (3.0, ("b_x",)))
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion ``k / n``."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, float(centre - half)), min(1.0, float(centre + half)))
+
+
+def jump_key(sigma: float, params: Sequence[str]) -> str:
+    """``"3"`` for a jump on the three biases, ``"3:b_x"`` for one on ``b_x`` alone."""
+    return f"{sigma:g}" if tuple(params) == BIASES else f"{sigma:g}:{'+'.join(params)}"
 
 
 def run_stage(name: str, ctx: StageContext, **params: Any) -> Mapping[str, Any]:
@@ -64,7 +91,8 @@ def run_stage(name: str, ctx: StageContext, **params: Any) -> Mapping[str, Any]:
 
 
 def controlled_truth(*, unit: str, seed: int, order: int) -> UnitTruth:
-    """A ``paper`` unit whose bias and scale temperature polynomials have exactly ``order``."""
+    """A ``paper`` unit whose accelerometer and gyro bias and scale temperature polynomials have
+    exactly ``order``."""
     preset = get_preset("paper")
     base = draw_unit(preset, unit=unit, seed=seed)
     rng = np.random.default_rng(np.random.SeedSequence([seed, order, 99]))
@@ -77,10 +105,22 @@ def controlled_truth(*, unit: str, seed: int, order: int) -> UnitTruth:
             tc1[i] = sign[0] * mag[0] * preset.acc_tc1_sd[i]
         if order >= 2:
             tc2[i] = sign[1] * mag[1] * preset.acc_tc2_sd[i]
+    rng_g = np.random.default_rng(np.random.SeedSequence([seed, order, 98]))
+    gtc1 = np.zeros(12)
+    gtc2 = np.zeros(12)
+    for i in range(6, 12):  # b_x..b_z, dS_x..dS_z of the gyro
+        sign = rng_g.choice([-1.0, 1.0], size=2)
+        mag = rng_g.uniform(0.5, 1.5, size=2)
+        if order >= 1:
+            gtc1[i] = sign[0] * mag[0] * preset.gyr_tc1_sd[i]
+        if order >= 2:
+            gtc2[i] = sign[1] * mag[1] * preset.gyr_tc2_sd[i]
     return dataclasses.replace(
         base,
         acc_tc1=tuple(float(v) for v in tc1),
         acc_tc2=tuple(float(v) for v in tc2),
+        gyr_tc1=tuple(float(v) for v in gtc1),
+        gyr_tc2=tuple(float(v) for v in gtc2),
         acc_hyst=(0.0, 0.0, 0.0),
         gyr_hyst=(0.0, 0.0, 0.0),
     )
@@ -173,46 +213,87 @@ def simulate_unit(
     )
 
 
-def acc_calibrations(samples: pl.DataFrame, sessions: pl.DataFrame) -> pl.DataFrame:
-    """``segment.detect`` then ``fit.acc_triad`` (``triad_lm``) of every session."""
+def _segments(samples: pl.DataFrame, sessions: pl.DataFrame) -> pl.DataFrame:
     unit = str(sessions["unit"][0])
-    seg = run_stage(
-        "segment.detect", StageContext(unit=unit, inputs={"samples": samples, "sessions": sessions})
-    )
+    ctx = StageContext(unit=unit, inputs={"samples": samples, "sessions": sessions})
+    return run_stage("segment.detect", ctx)["segments"]
+
+
+def acc_calibrations(
+    samples: pl.DataFrame, sessions: pl.DataFrame, *, segments: pl.DataFrame | None = None
+) -> pl.DataFrame:
+    """``segment.detect`` then ``fit.acc_triad`` (``triad_lm``) of every static-pose session."""
+    unit = str(sessions["unit"][0])
+    seg = _segments(samples, sessions) if segments is None else segments
+    static = sessions.filter(pl.col("protocol") != "eighteen_rate")
     acc = run_stage(
         "fit.acc_triad",
-        StageContext(unit=unit, inputs={"segments": seg["segments"], "sessions": sessions}),
-        sessions=tuple(sessions["session"].to_list()),
+        StageContext(unit=unit, inputs={"segments": seg, "sessions": sessions}),
+        sessions=tuple(static["session"].to_list()),
         methods=("triad_lm",),
     )
     return acc["coefficients"]
 
 
+def gyr_calibrations(
+    segments: pl.DataFrame, sessions: pl.DataFrame, acc: pl.DataFrame
+) -> pl.DataFrame:
+    """``fit.gyr_triad`` (``triad_lm``, vector residual against ``acc``) of every rate session."""
+    unit = str(sessions["unit"][0])
+    rate = sessions.filter(pl.col("protocol") == "eighteen_rate")
+    gyr = run_stage(
+        "fit.gyr_triad",
+        StageContext(
+            unit=unit, inputs={"segments": segments, "sessions": sessions, "acc_triad": acc}
+        ),
+        sessions=tuple(rate["session"].to_list()),
+        methods=("triad_lm",),
+    )
+    return gyr["coefficients"]
+
+
 def thermal_of(
-    coefficients: pl.DataFrame, sessions: pl.DataFrame, **params: Any
+    coefficients: pl.DataFrame,
+    sessions: pl.DataFrame,
+    gyr_coefficients: pl.DataFrame | None = None,
+    **params: Any,
 ) -> tuple[pl.DataFrame, pl.DataFrame]:
     """``thermal.fit`` of one unit: its (thermal, status) tables."""
     unit = str(sessions["unit"][0])
-    out = run_stage(
-        "thermal.fit",
-        StageContext(unit=unit, inputs={"sessions": sessions, "acc_coefficients": coefficients}),
-        **params,
-    )
+    inputs = {"sessions": sessions, "acc_coefficients": coefficients}
+    if gyr_coefficients is not None:
+        inputs["gyr_coefficients"] = gyr_coefficients
+    out = run_stage("thermal.fit", StageContext(unit=unit, inputs=inputs), **params)
     return out["thermal"], out["status"]
 
 
-def thermal_trial(*, seed: int, order: int, temps: Sequence[float] = TEMPS) -> list[dict[str, Any]]:
-    """One unit: per accelerometer parameter, the chosen and true order and the z of each coef."""
+def thermal_trial(
+    *, seed: int, order: int, temps: Sequence[float] = TEMPS, gyro: bool = False
+) -> list[dict[str, Any]]:
+    """One unit: per triad parameter (accelerometer; with ``gyro`` also the gyro), the chosen
+    and true order and the z of each coefficient."""
     unit = f"th-{seed:04d}"
     truth = controlled_truth(unit=unit, seed=seed, order=order)
     samples, sessions = simulate_unit(
         truth, sessions=[(f"eighteen_position-T{t:g}", t) for t in temps], seed=seed
     )
-    thermal, _ = thermal_of(acc_calibrations(samples, sessions), sessions)
-    polys = nominal_truth_polynomials(truth)
+    if gyro:
+        r_samples, r_sessions = simulate_unit(
+            truth,
+            sessions=[(f"eighteen_rate-T{t:g}", t) for t in temps],
+            seed=seed,
+            protocol="eighteen_rate",
+        )
+        samples = pl.concat([samples, r_samples]).sort("session", "t", maintain_order=True)
+        sessions = pl.concat([sessions, r_sessions]).sort("session")
+    seg = _segments(samples, sessions)
+    acc = acc_calibrations(samples, sessions, segments=seg)
+    gyr = gyr_calibrations(seg, sessions, acc) if gyro else None
+    thermal, _ = thermal_of(acc, sessions, gyr)
+    polys = {s: nominal_truth_polynomials(truth, sensor=s) for s in ("acc", "gyr")}
     out = []
     for r in thermal.filter(pl.col("direction") == "all").iter_rows(named=True):
-        poly = polys[r["parameter"]]
+        poly = polys[r["sensor"]][r["parameter"]]
         k_true = true_order(poly)
         z = [
             (float(c) - float(poly[k] if k < len(poly) else 0.0)) / float(s)
@@ -221,6 +302,7 @@ def thermal_trial(*, seed: int, order: int, temps: Sequence[float] = TEMPS) -> l
         out.append(
             {
                 "seed": seed,
+                "sensor": r["sensor"],
                 "parameter": r["parameter"],
                 "true_order": k_true,
                 "order": int(r["order"]),
@@ -230,8 +312,44 @@ def thermal_trial(*, seed: int, order: int, temps: Sequence[float] = TEMPS) -> l
     return out
 
 
+def thermal_summary(rows: Sequence[Mapping[str, Any]], names: Sequence[str]) -> dict[str, Any]:
+    """Order-correct fraction and 95 % coverage, overall and per parameter."""
+    per_param: dict[str, dict[str, float]] = {}
+    hits = cov_n = cov_in = 0
+    for name in names:
+        sel = [r for r in rows if r["parameter"] == name]
+        ok = sum(r["order"] == r["true_order"] for r in sel)
+        zs = [abs(z) for r in sel if r["order"] >= r["true_order"] for z in r["z"]]
+        per_param[name] = {
+            "fits": len(sel),
+            "order_correct": ok / max(len(sel), 1),
+            "coverage_95": sum(z <= 1.96 for z in zs) / max(len(zs), 1),
+        }
+        hits += ok
+        cov_n += len(zs)
+        cov_in += sum(z <= 1.96 for z in zs)
+    n = len(rows)
+    return {
+        "fits": n,
+        "order_correct": hits / max(n, 1),
+        "order_correct_ci95": wilson(hits, n),
+        "coefficients": cov_n,
+        "coverage_95": cov_in / max(cov_n, 1),
+        "coverage_95_ci95": wilson(cov_in, cov_n),
+        "per_parameter": per_param,
+    }
+
+
+def _rate(k: int, n: int) -> dict[str, Any]:
+    return {"k": k, "n": n, "rate": k / n if n else float("nan"), "ci95": wilson(k, n)}
+
+
 def drift_fleet(
-    *, n_units: int, seed: int, n_sessions: int = 4, jump_sigma: Sequence[float] = (3.0, 5.0)
+    *,
+    n_units: int,
+    seed: int,
+    n_sessions: int = 4,
+    jumps: Sequence[tuple[float, Sequence[str]]] = JUMPS,
 ) -> dict[str, Any]:
     """No-drift fleet (false alarms) and the same fleet with a bias jump in the last session."""
     reg_stage = "fleet.registry"
@@ -262,20 +380,23 @@ def drift_fleet(
 
     quiet = audit(coef)
     hist = quiet.filter(pl.col("check") == "history")
+    n_fam = hist.select("unit", "n_families").unique()["n_families"]
     result: dict[str, Any] = {
         "units": n_units,
         "history_checks": hist.height,
+        "families_per_unit": sorted({int(v) for v in n_fam.to_list()}),
         "false_alarms": int(hist["flagged"].sum()),
-        "false_alarm_rate_per_check": float(hist["flagged"].mean() or 0.0),
-        "false_alarm_rate_per_unit": len(flagged_units(quiet, checks=("history",))) / n_units,
+        "false_alarm_per_unit": _rate(len(flagged_units(quiet)), n_units),
+        "flagged_rows_per_check": _rate(int(hist["flagged"].sum()), hist.height),
+        "z_beyond_2576_per_check": _rate(int((hist["z"].abs() > 2.576).sum()), hist.height),
         "quiet_audit": quiet,
         "jumps": {},
     }
     # sigma of each bias: the audit's own standard deviation of (latest - history mean)
-    sig = hist.filter(pl.col("parameter").is_in(["b_x", "b_y", "b_z"])).with_columns(
+    sig = hist.filter(pl.col("parameter").is_in(list(BIASES))).with_columns(
         ((pl.col("value") - pl.col("reference")) / pl.col("z")).alias("sigma")
     )
-    for js in jump_sigma:
+    for js, moved in jumps:
         jumped = dict(coef)
         for u in units:
             s_u = sig.filter(pl.col("unit") == u)
@@ -283,7 +404,8 @@ def drift_fleet(
             truth = truths[u]
             base = nominal_params(truth, truth.t_ref_c)
             p = np.array(truth.acc_params)
-            for i, name in ((3, "b_x"), (4, "b_y"), (5, "b_z")):
+            for name in moved:
+                i = ACC_PARAMS.index(name)
                 bumped = p.copy()
                 bumped[i] += 1.0
                 gain = (
@@ -302,15 +424,19 @@ def drift_fleet(
                 "session"
             )
         res = audit(jumped)
-        bias = res.filter(
-            (pl.col("check") == "history") & pl.col("parameter").is_in(["b_x", "b_y", "b_z"])
-        )
-        shift = bias.join(
+        rows = res.filter((pl.col("check") == "history") & pl.col("parameter").is_in(list(moved)))
+        shift = rows.join(
             hist.select("unit", "parameter", pl.col("z").alias("z0")), on=["unit", "parameter"]
         ).with_columns((pl.col("z") - pl.col("z0")).alias("dz"))
-        result["jumps"][f"{js:g}"] = {
-            "detection_rate_per_check": float(bias["flagged"].mean() or 0.0),
-            "detection_rate_per_unit": len(flagged_units(res, checks=("history",))) / n_units,
+        result["jumps"][jump_key(js, moved)] = {
+            "sigma": js,
+            "parameters": list(moved),
+            "detection_per_unit": _rate(len(flagged_units(res)), n_units),
+            "bias_family_rejected_per_unit": _rate(
+                int(rows.filter(pl.col("family_p_holm") <= pl.col("alpha"))["unit"].n_unique()),
+                n_units,
+            ),
+            "moved_rows_flagged_per_check": _rate(int(rows["flagged"].sum()), rows.height),
             "z_shift_median": float(np.median(shift["dz"].to_numpy())),
             "z_shift": shift,
             "audit": res,
@@ -318,72 +444,97 @@ def drift_fleet(
     return result
 
 
+def _fmt_rate(r: Mapping[str, Any], digits: int = 1) -> str:
+    lo, hi = r["ci95"]
+    return f"{r['k']}/{r['n']} = {r['rate']:.{digits}%} (95 % CI {lo:.{digits}%}..{hi:.{digits}%})"
+
+
 def main() -> None:
     """Run the trials, print a table, write ``benchmarks/results/thermal_sim.json``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="few trials (smoke run)")
-    ap.add_argument("--trials", type=int, default=None, help="thermal trials (units)")
+    ap.add_argument("--trials", type=int, default=None, help="accelerometer-only thermal trials")
+    ap.add_argument(
+        "--gyro-trials", type=int, default=None, help="thermal trials with the gyro rate table"
+    )
     ap.add_argument("--units", type=int, default=None, help="units of the drift fleet")
     args = ap.parse_args()
-    trials = args.trials or (3 if args.quick else 45)
-    n_units = args.units or (4 if args.quick else 60)
+    trials = args.trials if args.trials is not None else (3 if args.quick else 45)
+    g_trials = args.gyro_trials if args.gyro_trials is not None else (3 if args.quick else 45)
+    n_units = args.units if args.units is not None else (20 if args.quick else 300)
     t0 = time.perf_counter()
-    rows: list[dict[str, Any]] = []
+    acc_rows: list[dict[str, Any]] = []
+    gyr_rows: list[dict[str, Any]] = []
     for i in range(trials):
-        rows.append({"order_of_trial": i % 3, "rows": thermal_trial(seed=1000 + i, order=i % 3)})
-    flat = [r for t in rows for r in t["rows"]]
-    hits = sum(r["order"] == r["true_order"] for r in flat)
-    cov_n = cov_in = 0
-    per_param: dict[str, dict[str, float]] = {}
-    for name in ACC_PARAMS:
-        sel = [r for r in flat if r["parameter"] == name]
-        ok = sum(r["order"] == r["true_order"] for r in sel)
-        zs = [abs(z) for r in sel if r["order"] >= r["true_order"] for z in r["z"]]
-        per_param[name] = {
-            "order_correct": ok / max(len(sel), 1),
-            "coverage_95": sum(z <= 1.96 for z in zs) / max(len(zs), 1),
-        }
-        cov_n += len(zs)
-        cov_in += sum(z <= 1.96 for z in zs)
-    t_thermal = time.perf_counter() - t0
+        acc_rows += thermal_trial(seed=1000 + i, order=i % 3)
+    t_acc = time.perf_counter() - t0
+    for i in range(g_trials):
+        rows = thermal_trial(seed=2000 + i, order=i % 3, gyro=True)
+        acc_rows += [r for r in rows if r["sensor"] == "acc"]
+        gyr_rows += [r for r in rows if r["sensor"] == "gyr"]
+    t_gyr = time.perf_counter() - t0 - t_acc
+    summary = {
+        "acc": thermal_summary(acc_rows, ACC_PARAMS),
+        "gyr": thermal_summary(gyr_rows, GYR_PARAMS),
+    }
+    t1 = time.perf_counter()
     drift = drift_fleet(n_units=n_units, seed=5)
-    t_total = time.perf_counter() - t0
-    print(f"thermal: {trials} simulated units at {len(TEMPS)} temperatures ({t_thermal:.0f} s)")
-    print(f"{'parameter':10} {'order ok':>9} {'cover95':>8}")
-    for name, v in per_param.items():
-        print(f"{name:10} {v['order_correct']:9.1%} {v['coverage_95']:8.1%}")
-    print(f"{'all':10} {hits / len(flat):9.1%} {cov_in / max(cov_n, 1):8.1%}")
+    t_drift = time.perf_counter() - t1
     print(
-        f"drift audit: {n_units} units x 4 sessions; false alarms (history check) "
-        f"{drift['false_alarms']}/{drift['history_checks']} = "
-        f"{drift['false_alarm_rate_per_check']:.2%} per check, "
-        f"{drift['false_alarm_rate_per_unit']:.1%} of units"
+        f"thermal: {trials} accelerometer-only + {g_trials} accelerometer-and-gyro simulated "
+        f"units at {len(TEMPS)} temperatures ({t_acc:.0f} s + {t_gyr:.0f} s)"
     )
-    for js, v in drift["jumps"].items():
+    for sensor, names in (("acc", ACC_PARAMS), ("gyr", GYR_PARAMS)):
+        v = summary[sensor]
+        if not v["fits"]:
+            continue
+        print(f"{sensor + ' param':12} {'fits':>5} {'order ok':>9} {'cover95':>8}")
+        for name in names:
+            q = v["per_parameter"][name]
+            print(f"{name:12} {q['fits']:5d} {q['order_correct']:9.1%} {q['coverage_95']:8.1%}")
+        lo, hi = v["order_correct_ci95"]
+        clo, chi = v["coverage_95_ci95"]
         print(
-            f"  bias jump {js} sigma: detected {v['detection_rate_per_check']:.1%} per check, "
-            f"{v['detection_rate_per_unit']:.1%} of units; median z shift "
-            f"{v['z_shift_median']:.2f}"
+            f"{sensor + ' all':12} {v['fits']:5d} {v['order_correct']:9.1%} "
+            f"{v['coverage_95']:8.1%}   (order CI {lo:.1%}..{hi:.1%}; coverage over "
+            f"{v['coefficients']} coefficients, CI {clo:.1%}..{chi:.1%})"
         )
+    print(
+        f"drift audit: {n_units} units x 4 sessions, accelerometer triad_lm, "
+        f"{drift['families_per_unit']} families per unit, alpha 0.01 per unit ({t_drift:.0f} s)"
+    )
+    print(f"  no drift: units flagged {_fmt_rate(drift['false_alarm_per_unit'])}")
+    print(
+        f"            history rows flagged {_fmt_rate(drift['flagged_rows_per_check'], 2)}; "
+        f"|z| > 2.576 {_fmt_rate(drift['z_beyond_2576_per_check'], 2)}"
+    )
+    for v in drift["jumps"].values():
+        what = ", ".join(v["parameters"])
+        print(
+            f"  {v['sigma']:g} sigma on {what}: units flagged {_fmt_rate(v['detection_per_unit'])};"
+            f" moved rows flagged {v['moved_rows_flagged_per_check']['rate']:.1%}; "
+            f"median z shift {v['z_shift_median']:.2f}"
+        )
+    load = Path("/proc/loadavg").read_text().split()[:3]
+    print(f"load average: {' '.join(load)}")
+
+    def plain(d: Mapping[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in d.items() if not isinstance(v, pl.DataFrame)}
+
     out = {
         "trials": trials,
+        "gyro_trials": g_trials,
         "temperatures_c": list(TEMPS),
         "sample_rate_hz": RATE_HZ,
-        "order_correct": hits / len(flat),
-        "coverage_95": cov_in / max(cov_n, 1),
-        "per_parameter": per_param,
+        "thermal": summary,
         "drift": {
-            "units": n_units,
+            **plain(drift),
             "sigma": "sqrt(se_latest^2 + s_hist^2/m), the audit's own sd of latest - history",
-            "false_alarm_rate_per_check": drift["false_alarm_rate_per_check"],
-            "false_alarm_rate_per_unit": drift["false_alarm_rate_per_unit"],
-            "history_checks": drift["history_checks"],
-            "jumps": {
-                k: {kk: vv for kk, vv in v.items() if not isinstance(vv, pl.DataFrame)}
-                for k, v in drift["jumps"].items()
-            },
+            "alpha": 0.01,
+            "jumps": {k: plain(v) for k, v in drift["jumps"].items()},
         },
-        "seconds": t_total,
+        "seconds": {"thermal_acc": t_acc, "thermal_gyro": t_gyr, "drift": t_drift},
+        "loadavg": load,
     }
     path = Path(__file__).resolve().parent / "results" / "thermal_sim.json"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -405,7 +405,7 @@ CASES: list[tuple[str, Setup, list[str], str, int | None]] = [
     # fleet
     ("registry-not-run", _nothing, ["registry"], "strapcal run", 2),
     ("registry-bad-since", _nothing, ["registry", "--since", "last-week"], "'last-week'", 2),
-    ("audit-bad-threshold", _nothing, ["audit", "--k", "-1"], "--k", 2),
+    ("audit-bad-alpha", _nothing, ["audit", "--alpha", "2"], "--alpha", 2),
     (
         "export-thermal-bad-format",
         _nothing,

@@ -140,18 +140,51 @@ def test_audit_takes_the_projects_limits(project: Path) -> None:
     for r in limit:
         assert r["reference"] == LIMIT_B_Z
         assert r["flagged"] == (abs(r["value"]) > LIMIT_B_Z)
-    # --k overrides the project's threshold of the thermal check; the limits stay
-    strict = _json(_cli("audit", "--k", "0.3", "--json", "--project", str(project)))
-    thermal = [r for r in strict if r["check"] == "thermal"]
-    assert thermal and all(r["flagged"] == (abs(r["z"]) > 0.3) for r in thermal)
-    assert any(r["flagged"] for r in thermal)
-    assert [r for r in strict if r["check"] == "limit"] == limit
+    # --alpha overrides the project's per-unit false-alarm probability; the limits stay
+    loose = _json(_cli("audit", "--alpha", "0.5", "--json", "--project", str(project)))
+    assert {r["alpha"] for r in loose} == {0.5}
+    keys = ("unit", "sensor", "parameter", "value", "reference", "flagged", "reason")
+
+    def lim(rs: list[dict[str, Any]]) -> list[tuple[Any, ...]]:
+        return [tuple(r[k] for k in keys) for r in rs if r["check"] == "limit"]
+
+    assert lim(loose) == lim(limit)
 
 
-def test_audit_threshold_is_validated(project: Path) -> None:
-    res = _cli("audit", "--k", "-1", "--project", str(project))
-    assert res.exit_code != 0
-    assert "--k/--robust-k" in res.output and "positive" in res.output
+def test_audit_json_shows_each_units_verdict(project: Path) -> None:
+    rows = _json(_cli("audit", "--json", "--project", str(project)))
+    for unit in UNITS:
+        mine = [r for r in rows if r["unit"] == unit]
+        # one verdict per unit, repeated on each of its rows
+        assert len({(r["unit_drift"], r["unit_p"], r["n_families"]) for r in mine}) == 1
+        thermal = [r for r in mine if r["check"] == "thermal"]
+        # thermal check only (no history at one temperature): 4 acc + 3 gyr families
+        assert mine[0]["n_families"] == len({(r["sensor"], r["family"]) for r in thermal}) == 7
+        assert mine[0]["alpha"] == 0.01
+        assert mine[0]["unit_drift"] == any(r["flagged"] for r in thermal)
+    verdicts = _json(_cli("audit", "--units", "--json", "--project", str(project)))
+    assert [v["unit"] for v in verdicts] == UNITS
+    for v in verdicts:
+        row = next(r for r in rows if r["unit"] == v["unit"])
+        assert v["drift"] == row["unit_drift"] and v["unit_p"] == row["unit_p"]
+    # today's temperature far from the latest calibration's (5 C): the temperature model moves
+    # the biases by tens of sigma, and every unit is flagged with its bias families named
+    hot = _json(
+        _cli("audit", "--units", "--temperature", "45", "--json", "--project", str(project))
+    )
+    assert all(v["drift"] for v in hot)
+    assert all("triad_lm biases (thermal" in v["families"] for v in hot)
+    table = _cli("audit", "--temperature", "45", "--project", str(project))
+    assert table.exit_code == 0 and "drifted: unit p" in table.stdout
+
+
+def test_audit_alpha_is_validated(project: Path) -> None:
+    for bad in ("0", "1", "-0.2"):
+        res = _cli("audit", "--alpha", bad, "--project", str(project))
+        assert res.exit_code == 2
+        assert "--alpha" in res.output and "strictly between 0 and 1" in res.output
+    res = _cli("audit", "--k", "3", "--project", str(project))
+    assert res.exit_code == 2 and "No such option" in res.output
 
 
 def _model_rows(project: Path, unit: str) -> dict[tuple[str, str], dict[str, Any]]:

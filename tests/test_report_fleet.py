@@ -219,3 +219,29 @@ def test_registry_and_full_audit_tables_are_read(fleet: dict[str, pl.DataFrame])
     )
     doc = render({**fleet, "audit": audit})
     assert outlier_rows(doc) == [("imu-0003", "acc triad_lm b_x drift")]
+
+
+def test_per_unit_drift_verdicts_of_the_audit_are_shown(fleet: dict[str, pl.DataFrame]) -> None:
+    from strapcal.audit import audit_fleet, build_registry
+
+    co, sess = fleet["acc_coefficients"], fleet["sessions"]
+    # an earlier session per unit with the same values; the planted unit's biases moved by 20 se
+    earlier = co.with_columns(
+        pl.lit("s0").alias("session"),
+        pl.when((pl.col("unit") == "imu-0004") & pl.col("parameter").str.starts_with("b_"))
+        .then(pl.col("value") - 20 * pl.col("se"))
+        .otherwise(pl.col("value"))
+        .alias("value"),
+    )
+    sess0 = sess.with_columns(pl.lit("s0").alias("session"), pl.lit("2025-01-01").alias("date"))
+    reg = build_registry({"fit.acc_triad": pl.concat([earlier, co])}, pl.concat([sess0, sess]))
+    audit = audit_fleet(reg)
+    text = render({**fleet, "audit": audit}).decode()
+    table = text.split('id="drift-table"', 1)[1].split("</table>", 1)[0]
+    drifted = re.findall(r'<tr class="fail"><td><a href="[^"]*">([^<]*)</a></td><td>yes', table)
+    assert drifted == ["imu-0004"]
+    assert "acc triad_lm biases (history" in table
+    assert f"1 of {N_UNITS} units drifted" in text and "alpha = 0.01" in text
+    assert '<td class="drift">drift</td>' in text and '<td class="drift">no drift</td>' in text
+    # the audit's flagged rows are the outliers: the planted unit's biases among them
+    assert ("imu-0004", "acc triad_lm b_x history") in outlier_rows(text.encode())

@@ -18,7 +18,7 @@ import pytest
 
 from strapcal.audit import flagged_units
 from strapcal.errors import InputError
-from strapcal.models import ACC_PARAMS
+from strapcal.models import ACC_PARAMS, GYR_PARAMS
 
 
 def _load() -> ModuleType:
@@ -52,6 +52,15 @@ def test_truth_polynomials_follow_the_simulator() -> None:
     assert ts.true_order(polys["theta_xy"]) == 0
     flat = ts.controlled_truth(unit="th-x", seed=1, order=1)
     assert ts.true_order(ts.nominal_truth_polynomials(flat)["dS_y"]) == 1
+    # the gyro: biases and scale factors move with temperature too, angles do not
+    gyro = ts.nominal_truth_polynomials(truth, sensor="gyr")
+    for temp in (-20.0, 10.0, 70.0):
+        direct = ts.nominal_params(truth, temp, sensor="gyr")
+        for i, name in enumerate(GYR_PARAMS):
+            value = np.polynomial.polynomial.polyval(temp - truth.t_ref_c, gyro[name])
+            assert value == pytest.approx(direct[i], rel=1e-9, abs=1e-12)
+    assert [ts.true_order(gyro[n]) for n in GYR_PARAMS] == [0] * 6 + [2] * 6
+    assert ts.true_order(ts.nominal_truth_polynomials(flat, sensor="gyr")["b_z"]) == 1
 
 
 def test_every_accelerometer_parameter_gets_a_model(trials: list[dict[str, object]]) -> None:
@@ -69,6 +78,27 @@ def test_chosen_order_equals_the_true_order(trials: list[dict[str, object]]) -> 
     # the true order is really exercised: biases and scales of the order-2 unit are order 2
     order2 = [r for r in trials if r["seed"] == 302 and r["parameter"] in ts.THERMAL_PARAMS]
     assert all(r["true_order"] == 2 for r in order2)
+
+
+def test_gyro_temperature_models_through_the_rate_table() -> None:
+    """Accelerometer and gyro triads at six temperatures: the gyro fit (vector residual against
+    the accelerometer fit) gives a temperature model of every gyro parameter."""
+    rows = [
+        r for order in (1, 2) for r in ts.thermal_trial(seed=310 + order, order=order, gyro=True)
+    ]
+    gyr = [r for r in rows if r["sensor"] == "gyr"]
+    assert {(r["seed"], r["parameter"]) for r in gyr} == {
+        (310 + o, p) for o in (1, 2) for p in GYR_PARAMS
+    }
+    assert {r["true_order"] for r in gyr if r["parameter"] in ts.THERMAL_PARAMS} == {1, 2}
+    hits = sum(r["order"] == r["true_order"] for r in gyr)
+    assert hits / len(gyr) >= 0.85, [
+        (r["seed"], r["parameter"], r["order"], r["true_order"]) for r in gyr
+    ]
+    zs = np.array([abs(z) for r in gyr if r["order"] >= r["true_order"] for z in r["z"]])
+    assert zs.size >= 30 and np.mean(zs <= 1.96) >= 0.8 and zs.max() < 4.5
+    summary = ts.thermal_summary(gyr, GYR_PARAMS)
+    assert summary["fits"] == 24 and summary["order_correct"] == hits / 24
 
 
 def test_coefficients_recovered_within_stated_uncertainty(
@@ -134,19 +164,25 @@ def test_sessions_of_two_sensor_models_are_refused() -> None:
 
 
 def test_bias_jump_of_three_sigma_is_flagged_and_a_quiet_fleet_is_not() -> None:
-    res = ts.drift_fleet(n_units=3, seed=21, jump_sigma=(3.0,))
-    # no drift: 3 units x 12 parameters history checks, at most one false alarm (1 % per check)
-    assert res["history_checks"] == 36
-    assert res["false_alarms"] <= 1
-    jump = res["jumps"]["3"]
-    # the injected jump is exactly 3 sigma of the audit's statistic: z moves by 3 on every bias
-    np.testing.assert_allclose(jump["z_shift"]["dz"].to_numpy(), 3.0, atol=0.25)
-    assert jump["z_shift"].height == 9
-    audit = jump["audit"]
-    assert set(flagged_units(audit, checks=("history",))) == {f"dr-0021-{u:03d}" for u in range(3)}
-    flagged = audit.filter(pl.col("flagged") & (pl.col("check") == "history"))
-    assert set(flagged["parameter"].to_list()) <= {"b_x", "b_y", "b_z"}
-    assert flagged["reason"].str.contains("sigma from the unit's 3 earlier session").all()
+    res = ts.drift_fleet(n_units=3, seed=21, jumps=((3.0, ts.BIASES), (5.0, ts.BIASES)))
+    # no drift: 3 units x 12 parameters history checks in 4 families per unit, no unit flagged
+    assert res["history_checks"] == 36 and res["families_per_unit"] == [4]
+    assert res["false_alarm_per_unit"]["k"] == 0 and res["false_alarms"] == 0
+    units = {f"dr-0021-{u:03d}" for u in range(3)}
+    for key in ("3", "5"):
+        jump = res["jumps"][key]
+        # the injected jump is exactly that many sigma of the audit's statistic on every bias
+        np.testing.assert_allclose(jump["z_shift"]["dz"].to_numpy(), float(key), atol=0.25)
+        assert jump["z_shift"].height == 9
+        audit = jump["audit"]
+        flagged = audit.filter(pl.col("flagged") & (pl.col("check") == "history"))
+        assert set(flagged["parameter"].to_list()) <= {"b_x", "b_y", "b_z"}
+        assert flagged["reason"].str.contains("acc triad_lm biases (history)", literal=True).all()
+        assert flagged["reason"].str.contains("sigma from the unit's 3 earlier session").all()
+        got = set(flagged_units(audit))
+        # power of the bias family test: 0.95 at 3 sigma, 1.00 at 5 sigma (module docstring)
+        assert got <= units and len(got) >= (2 if key == "3" else 3)
+        assert jump["detection_per_unit"]["k"] == len(got)
 
 
 def _registry(rows: list[tuple[str, str, str, str, float, float]]) -> pl.DataFrame:

@@ -7,26 +7,86 @@ Registry
     ``(unit, session, sensor, method, parameter)`` contradict each other and are refused, naming
     both sources.
 
-Audit
+Audit: per-parameter statistics
     Per unit and coefficient (sensor, method, parameter), the latest calibration (by date, then
     session id) is compared with
 
-    - its own history at the same temperature: the ``m`` earlier sessions whose calibration
-      temperature is within ``history_temp_tol_c`` of the latest one (temperature dependence is
-      the temperature model's business, not drift),
-      ``z = (latest - mean(history)) / sqrt(se_latest^2 + s_hist^2 / m)``, where ``s_hist`` is the
-      larger of the history's scatter and its stated errors;
-    - its own temperature model at the latest session's temperature, when a model exists:
-      ``z = (latest - model(T)) / sqrt(se_latest^2 + se_model(T)^2)``;
+    - its own history at the same temperature (check ``history``): the ``m`` earlier sessions
+      whose calibration temperature is within ``history_temp_tol_c`` of the latest one
+      (temperature dependence is the temperature model's business, not drift),
+      ``z = (latest - mean(history)) / sigma`` with ``sigma = sqrt(se_latest^2 + s_hist^2 / m)``,
+      where ``s_hist`` is the larger of the history's scatter and its stated errors ("sigma" of a
+      drift is this standard deviation of ``latest - mean(history)``);
+    - its own temperature model at the latest session's temperature, when a model exists
+      (check ``thermal``): ``z = (latest - model(T)) / sqrt(se_latest^2 + se_model(T)^2)``.
+      When the latest calibration is one of the model's own points, the model follows it and this
+      z is an in-sample residual and understates a jump (two quiet simulated units calibrated at
+      three temperatures: median ``|z|`` 0.39, largest 1.1); the history check has no such blind
+      spot.
 
-    flagged beyond ``k`` sigma or beyond an absolute limit per parameter. Per fleet, each
-    parameter's latest values get robust z-scores ``0.6745 (x - median) / MAD``; units beyond
-    ``robust_k`` are outliers.
+    Each such row keeps its ``z`` and ``reference`` so the table shows which parameter moved.
+
+Audit: the per-unit decision (family-wise rule)
+    A unit has tens of coefficients, so a per-coefficient ``|z| > 2.576`` test with a 1 % rate
+    per check flags about one quiet unit in twelve. The decision is therefore taken per unit, with
+    a family-wise false-alarm probability ``alpha`` (default 0.01):
+
+    1. The z of one unit, check kind and (sensor, method) are grouped into parameter families of
+       the triad model (:mod:`strapcal.models`): ``bias`` (``b_x, b_y, b_z``; per-axis
+       ``b_raw_*``), ``scale`` (``dS_*``; per-axis ``S_f_*``), ``misalignment`` (``theta_*``,
+       ``phi_*``) and ``nonlinearity`` (``S_nl_*``); any other coefficient is a family of its own.
+       Coefficients without a stated standard error (fit diagnostics such as ``R2_x``) are listed
+       but not tested: their ``z`` rests on the scatter of a few sessions only.
+    2. A family of ``n`` coefficients gives ``X = sum(z_i^2)``, referred to a chi-square
+       distribution with ``n`` degrees of freedom: ``p = P(chi2_n > X)``. This treats the z of one
+       family as independent (the registry keeps standard errors only, not the fit's covariance).
+       In the ``triad_lm`` fit of the 18-position schedule the correlations within a family are
+       small (at most about 0.2: biases 0.13, scale factors 0.14, angles and nonlinearity below
+       0.1), while across families of one axis they reach 0.95 (``b_x`` with ``S_nl_x``, 0.83
+       with ``dS_x``): grouping by family, not by axis, keeps the approximation good, and the
+       combination step below needs no independence. ``benchmarks/thermal_sim.py`` measures the
+       resulting rate through the real stages. The chi-square test pools a jump spread over
+       the family: a jump of ``d`` sigma on the three biases gives noncentrality ``3 d^2`` (27 for
+       3 sigma), where a per-coefficient test would have to catch each bias on its own.
+    3. The families tested for a unit (every check kind, sensor and method; their number ``F`` is
+       ``n_families``) are combined with Holm's step-down procedure: sorted p-values
+       ``p_(1) <= p_(2) <= ...``, family ``j`` is rejected while ``p_(j) <= alpha / (F - j + 1)``.
+       The unit drifted (``unit_drift``) when its smallest ``p <= alpha / F``: this is the
+       Bonferroni rule, so the probability that a unit which has not drifted is flagged is at most
+       ``alpha`` whatever the dependence between families (the history and thermal checks of one
+       coefficient share its latest value); Holm names more of the rejected families than plain
+       Bonferroni with the same guarantee. ``family_p_holm`` is the Holm-adjusted p-value (compare
+       it with ``alpha``), ``unit_p = min(1, F * min p)`` the unit's adjusted p-value.
+
+    Power, at ``alpha = 0.01`` and ``F = 4`` (accelerometer triad, history check only): a 3-sigma
+    jump on all three biases is flagged with probability 0.95 (0.93 at ``F = 8``, accelerometer and
+    gyro; 0.90 at ``F = 14``), a 5-sigma jump on all three with probability 1.00. A 3-sigma jump
+    on ONE bias gives noncentrality 9 only and is flagged with probability 0.31 (``F = 4``) to
+    0.19 (``F = 16``); 5 sigma on one bias: 0.93 to 0.86. Single-coefficient jumps of 3 sigma are
+    not reliably caught by any rule that holds a 1 % per-unit false-alarm rate over dozens of
+    coefficients.
+
+    Row flags follow the unit decision: a ``history``/``thermal`` row is ``flagged`` when its
+    family is rejected and it is among the family's contributors (``|z| >= 1.96``, or the largest
+    ``|z|`` of the family), and its ``reason`` names the family, its chi-square, p-value and the
+    Holm-adjusted p-value. :func:`flagged_units` and :func:`unit_verdicts` give the verdicts.
+
+Separate checks, with their own rates
+    - ``limit``: ``|value|`` beyond an absolute limit per parameter (``abs_limits``); a
+      specification check, no statistical rate (a unit inside its limits is never flagged).
+    - ``fleet``: per fleet, each parameter's latest values get robust z-scores
+      ``0.6745 (x - median) / MAD``; beyond ``robust_k`` (3.5) is an outlier. For normally
+      distributed values that is about 0.05 % per parameter and unit, so with 24 parameters about
+      1 % of ordinary units show at least one fleet outlier; it says the unit is unusual among its
+      peers, not that it drifted.
+
+    Neither enters ``unit_drift``; pass ``checks`` to :func:`flagged_units` to include them.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -39,11 +99,14 @@ from strapcal.thermal import ThermalModel
 __all__ = [
     "AUDIT",
     "REGISTRY",
+    "UNIT_VERDICT",
     "AuditParams",
     "audit_fleet",
     "build_registry",
     "flagged_units",
+    "parameter_family",
     "query_registry",
+    "unit_verdicts",
 ]
 
 REGISTRY: dict[str, pl.DataType] = {
@@ -72,6 +135,30 @@ AUDIT: dict[str, pl.DataType] = {
     "reference": pl.Float64(),
     "z": pl.Float64(),
     "flagged": pl.Boolean(),
+    "reason": pl.String(),
+    # the family test of the row (history/thermal rows with a stated se; else null)
+    "family": pl.String(),  # "bias" | "scale" | "misalignment" | "nonlinearity" | parameter
+    "family_dof": pl.Int32(),
+    "family_chi2": pl.Float64(),
+    "family_p": pl.Float64(),
+    "family_p_holm": pl.Float64(),
+    # the unit's decision, repeated on every row of the unit
+    "n_families": pl.Int32(),
+    "unit_p": pl.Float64(),
+    "alpha": pl.Float64(),
+    "unit_drift": pl.Boolean(),
+}
+
+#: One row per unit: the per-unit drift decision and the separate checks (:func:`unit_verdicts`).
+UNIT_VERDICT: dict[str, pl.DataType] = {
+    "unit": pl.String(),
+    "drift": pl.Boolean(),
+    "unit_p": pl.Float64(),
+    "alpha": pl.Float64(),
+    "n_families": pl.Int32(),
+    "families": pl.String(),  # the rejected families, "; "-separated
+    "limit_flags": pl.Int32(),
+    "fleet_flags": pl.Int32(),
     "reason": pl.String(),
 }
 
@@ -148,28 +235,61 @@ def query_registry(
     return registry.filter(expr)
 
 
+_FAMILIES: tuple[tuple[str, re.Pattern[str]], ...] = (
+    ("bias", re.compile(r"b_[xyz]|b_raw_[xyz]")),
+    ("scale", re.compile(r"dS_[xyz]|S_f_[xyz]")),
+    ("misalignment", re.compile(r"theta_(yz|xy|zx)|phi_(xz|yz|zy|xy|yx|zx)")),
+    ("nonlinearity", re.compile(r"S_nl_[xyz]")),
+)
+_FAMILY_LABEL = {
+    "bias": "biases",
+    "scale": "scale factors",
+    "misalignment": "misalignment angles",
+    "nonlinearity": "nonlinearity",
+}
+#: A row of a rejected family is flagged when ``|z|`` reaches this (or is the family's largest).
+CONTRIBUTOR_Z = 1.96
+
+
+def parameter_family(parameter: str) -> str:
+    """The family of a coefficient name (see the module docstring); else the name itself."""
+    for name, pattern in _FAMILIES:
+        if pattern.fullmatch(parameter):
+            return name
+    return parameter
+
+
 @dataclass(frozen=True)
 class AuditParams:
     """Thresholds of the drift audit.
 
-    ``k``: sigma threshold of the history and thermal checks (default 2.576: a 1 % two-sided
-    false-alarm rate per check on a unit that has not drifted); ``robust_k``: robust z threshold
-    of the fleet check; ``abs_limits``: parameter name to the largest allowed ``|value|``;
-    ``methods``: which coefficient methods to audit; ``history_temp_tol_c``: earlier sessions
-    count as history only when calibrated within this many degrees of the latest one.
+    ``alpha``: the per-unit family-wise false-alarm probability of the history and thermal checks
+    (default 0.01: at most 1 % of units that have not drifted are flagged; see the module
+    docstring); ``robust_k``: robust z threshold of the fleet check; ``abs_limits``: parameter
+    name to the largest allowed ``|value|``; ``methods``: which coefficient methods to audit;
+    ``history_temp_tol_c``: earlier sessions count as history only when calibrated within this
+    many degrees of the latest one.
     """
 
-    k: float = 2.576
+    alpha: float = 0.01
     robust_k: float = 3.5
     abs_limits: Mapping[str, float] = field(default_factory=dict)
     methods: tuple[str, ...] = ("triad_lm", "axis_linear")
     history_temp_tol_c: float = 2.0
 
     def __post_init__(self) -> None:
-        if not self.k > 0 or not self.robust_k > 0:
-            raise ValueError("audit thresholds k and robust_k must be positive")
+        alpha = self.alpha
+        if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not 0 < alpha < 1:
+            raise ValueError(
+                f"alpha = {alpha!r}: must be a probability strictly between 0 and 1 "
+                "(e.g. 0.01 for at most 1 % of quiet units flagged)"
+            )
+        if not self.robust_k > 0:
+            raise ValueError(f"robust_k = {self.robust_k!r}: must be positive (e.g. 3.5)")
         if not self.history_temp_tol_c >= 0:
-            raise ValueError("history_temp_tol_c must be non-negative")
+            raise ValueError(
+                f"history_temp_tol_c = {self.history_temp_tol_c!r}: must be non-negative"
+            )
 
 
 def _row(
@@ -179,6 +299,8 @@ def _row(
     z: float | None,
     flagged: bool,
     reason: str,
+    *,
+    tested: bool = False,
 ) -> dict[str, object]:
     return {
         "unit": latest["unit"],
@@ -192,7 +314,75 @@ def _row(
         "z": z,
         "flagged": flagged,
         "reason": reason,
+        "_tested": tested,
     }
+
+
+def _holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm-adjusted p-values (same order as ``pvalues``)."""
+    n = len(pvalues)
+    order = sorted(range(n), key=lambda i: pvalues[i])
+    adj = [1.0] * n
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (n - rank) * pvalues[i]))
+        adj[i] = running
+    return adj
+
+
+def _decide(rows: list[dict[str, object]], alpha: float) -> None:
+    """Family tests, Holm over each unit's families, row flags and reasons (in place)."""
+    from scipy.stats import chi2
+
+    by_unit: dict[object, list[dict[str, object]]] = {}
+    for r in rows:
+        by_unit.setdefault(r["unit"], []).append(r)
+    for unit_rows in by_unit.values():
+        fams: dict[tuple[str, str, str, str], list[dict[str, object]]] = {}
+        for r in unit_rows:
+            r.update(family=None, family_dof=None, family_chi2=None, family_p=None)
+            r["family_p_holm"] = None
+            if r.pop("_tested"):
+                fam = parameter_family(str(r["parameter"]))
+                key = (str(r["check"]), str(r["sensor"]), str(r["method"]), fam)
+                fams.setdefault(key, []).append(r)
+        keys = sorted(fams)
+        stats = []
+        for key in keys:
+            zs = [float(r["z"]) for r in fams[key]]  # type: ignore[arg-type]
+            x = float(sum(z * z for z in zs))
+            stats.append((x, len(zs), float(chi2.sf(x, len(zs)))))
+        adj = _holm([s[2] for s in stats])
+        n_fam = len(keys)
+        unit_p = min(1.0, n_fam * min(s[2] for s in stats)) if stats else None
+        for r in unit_rows:
+            r.update(n_families=n_fam, unit_p=unit_p, alpha=alpha)
+            r["unit_drift"] = unit_p is not None and unit_p <= alpha
+        for key, (x, dof, pv), p_adj in zip(keys, stats, adj, strict=True):
+            members = fams[key]
+            rejected = p_adj <= alpha
+            z_max = max(abs(float(r["z"])) for r in members)  # type: ignore[arg-type]
+            label = _FAMILY_LABEL.get(key[3], key[3])
+            summary = (
+                f"{key[1]} {key[2]} {label} ({key[0]}): chi2 {x:.1f} on {dof} dof, "
+                f"p {pv:.2g}, Holm-adjusted {p_adj:.2g} over {n_fam} families"
+            )
+            for r in members:
+                z = abs(float(r["z"]))  # type: ignore[arg-type]
+                r.update(family=key[3], family_dof=dof, family_chi2=x, family_p=pv)
+                r["family_p_holm"] = p_adj
+                note = str(r["reason"])
+                if not rejected:
+                    r["flagged"], r["reason"] = False, note
+                elif z >= CONTRIBUTOR_Z or z == z_max:
+                    r["flagged"] = True
+                    r["reason"] = f"{summary} <= alpha {alpha:g}; {r['parameter']} {note}"
+                else:
+                    r["flagged"] = False
+                    r["reason"] = (
+                        f"{summary} <= alpha {alpha:g}; {r['parameter']} moved less than "
+                        f"{CONTRIBUTOR_Z:g} sigma ({note})"
+                    )
 
 
 def audit_fleet(
@@ -235,7 +425,9 @@ def audit_fleet(
     out: list[dict[str, object]] = []
     for r in latest.sort("unit", "sensor", "method", "parameter").iter_rows(named=True):
         value = float(r["value"])
-        se = float(r["se"]) if r["se"] is not None and math.isfinite(r["se"]) else 0.0
+        stated = r["se"] is not None and math.isfinite(r["se"]) and r["se"] > 0
+        se = float(r["se"]) if stated else 0.0
+        untested = "" if stated else "not tested: the calibration states no standard error"
         if r["h_n"]:
             m = int(r["h_n"])
             spread = max(
@@ -248,9 +440,19 @@ def audit_fleet(
                 if denom > 0
                 else math.inf * np.sign(value - r["h_mean"])
             )
-            flagged = abs(z) > p.k
-            reason = f"{z:+.1f} sigma from the unit's {m} earlier session(s)" if flagged else ""
-            out.append(_row(r, "history", float(r["h_mean"]), float(z), bool(flagged), reason))
+            note = f"{z:+.1f} sigma from the unit's {m} earlier session(s)"
+            tested = stated and math.isfinite(z)
+            out.append(
+                _row(
+                    r,
+                    "history",
+                    float(r["h_mean"]),
+                    float(z),
+                    False,
+                    note if tested else untested,
+                    tested=tested,
+                )
+            )
         model = (thermal or {}).get(str(r["unit"]))
         key = (str(r["sensor"]), str(r["method"]), str(r["parameter"]), "all")
         at = temp_c if temp_c is not None else r["temp_c"]
@@ -260,13 +462,15 @@ def audit_fleet(
             )
             denom = math.sqrt(se**2 + ref_se**2)
             z = (value - ref) / denom if denom > 0 else 0.0
-            flagged = abs(z) > p.k
-            reason = ""
-            if flagged:
-                reason = f"{z:+.1f} sigma from the unit's temperature model at {float(at):.1f} C"
+            tested = stated and math.isfinite(z)
+            reason = (
+                f"{z:+.1f} sigma from the unit's temperature model at {float(at):.1f} C"
+                if tested
+                else untested
+            )
             if not inside:
-                reason = (reason + "; " if reason else "") + "temperature outside the model's range"
-            out.append(_row(r, "thermal", ref, z, bool(flagged), reason))
+                reason += "; temperature outside the model's range"
+            out.append(_row(r, "thermal", ref, z, False, reason, tested=tested))
         limit = p.abs_limits.get(str(r["parameter"]))
         if limit is not None:
             flagged = abs(value) > limit
@@ -289,15 +493,73 @@ def audit_fleet(
         flagged = abs(z) > p.robust_k
         reason = f"robust z {z:+.1f} against the fleet's {r['f_n']} units" if flagged else ""
         out.append(_row(r, "fleet", float(r["f_med"]), z, bool(flagged), reason))
-    return pl.DataFrame(out, schema=AUDIT) if out else pl.DataFrame(schema=AUDIT)
+    if not out:
+        return pl.DataFrame(schema=AUDIT)
+    _decide(out, p.alpha)
+    return pl.DataFrame(out, schema=AUDIT)
 
 
 def flagged_units(
-    audit: pl.DataFrame, *, checks: Sequence[str] = ("history", "thermal", "limit")
+    audit: pl.DataFrame, *, checks: Sequence[str] = ("history", "thermal")
 ) -> list[str]:
-    """Units with at least one flagged row among ``checks`` (sorted)."""
-    return sorted(
-        audit.filter(pl.col("flagged") & pl.col("check").is_in(list(checks)))["unit"]
-        .unique()
-        .to_list()
-    )
+    """Units rejected by the per-unit drift rule (sorted).
+
+    With the default ``checks`` these are the units whose ``unit_drift`` is true: every rejected
+    family flags at least one of its rows, and only rows of rejected families are flagged. Adding ``"limit"`` and/or ``"fleet"`` also returns
+    units with a flagged row of those separate checks.
+    """
+    expr = pl.col("flagged") & pl.col("check").is_in(list(checks))
+    return sorted(audit.filter(expr)["unit"].unique().to_list())
+
+
+def unit_verdicts(audit: pl.DataFrame) -> pl.DataFrame:
+    """One :data:`UNIT_VERDICT` row per unit of an :data:`AUDIT` table (sorted by unit)."""
+    if audit.height == 0 or "unit_drift" not in audit.columns:
+        return pl.DataFrame(schema=UNIT_VERDICT)
+    rows = []
+    for (unit,), grp in audit.sort("unit").group_by("unit", maintain_order=True):
+        first = grp.row(0, named=True)
+        fams = (
+            grp.filter(
+                pl.col("family").is_not_null() & (pl.col("family_p_holm") <= pl.col("alpha"))
+            )
+            .group_by("check", "sensor", "method", "family")
+            .agg(pl.col("family_p").first(), pl.col("family_p_holm").first())
+            .sort("family_p", "check", "sensor", "method", "family")
+        )
+        names = [
+            f"{f['sensor']} {f['method']} {_FAMILY_LABEL.get(f['family'], f['family'])} "
+            f"({f['check']}, p {f['family_p']:.2g})"
+            for f in fams.iter_rows(named=True)
+        ]
+        n_limit = int(grp.filter((pl.col("check") == "limit") & pl.col("flagged")).height)
+        n_fleet = int(grp.filter((pl.col("check") == "fleet") & pl.col("flagged")).height)
+        drift = bool(first["unit_drift"])
+        n_fam = int(first["n_families"] or 0)
+        alpha = first["alpha"]
+        if n_fam == 0:
+            reason = "no history or temperature model to test against"
+        elif drift:
+            reason = (
+                f"drifted: unit p {first['unit_p']:.2g} <= alpha {alpha:g} "
+                f"(Bonferroni over {n_fam} families); rejected: {'; '.join(names)}"
+            )
+        else:
+            reason = (
+                f"no drift: unit p {first['unit_p']:.2g} > alpha {alpha:g} "
+                f"(Bonferroni over {n_fam} families)"
+            )
+        rows.append(
+            {
+                "unit": unit,
+                "drift": drift,
+                "unit_p": first["unit_p"],
+                "alpha": alpha,
+                "n_families": n_fam,
+                "families": "; ".join(names),
+                "limit_flags": n_limit,
+                "fleet_flags": n_fleet,
+                "reason": reason,
+            }
+        )
+    return pl.DataFrame(rows, schema=UNIT_VERDICT)

@@ -137,13 +137,30 @@ def registry_cmd(
     )
 
 
+_AUDIT_TABLE_COLUMNS = (
+    "unit",
+    "session",
+    "sensor",
+    "method",
+    "parameter",
+    "check",
+    "value",
+    "reference",
+    "z",
+    "family",
+    "family_p_holm",
+    "flagged",
+    "reason",
+)
+
+
 def audit_cmd(
     unit: str | None = typer.Option(None, "--unit", help="Only this unit."),
-    k: float | None = typer.Option(
+    alpha: float | None = typer.Option(
         None,
-        "--k",
-        help="Sigma threshold of the history and thermal checks (default: the project's "
-        "fleet.audit params, else 2.576).",
+        "--alpha",
+        help="Per-unit false-alarm probability of the drift decision (default: the project's "
+        "fleet.audit params, else 0.01).",
     ),
     robust_k: float | None = typer.Option(
         None,
@@ -155,18 +172,30 @@ def audit_cmd(
         "--temperature",
         help="Evaluate each unit's temperature model here (today's temperature).",
     ),
-    flagged_only: bool = typer.Option(False, "--flagged", help="Only flagged rows."),
+    flagged_only: bool = typer.Option(False, "--flagged", help="Only flagged rows (units)."),
+    units_only: bool = typer.Option(
+        False, "--units", help="Only the per-unit verdicts, one row per unit."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print JSON rows on stdout."),
     project: Path | None = typer.Option(None, "--project", "-C", help=PROJECT_HELP),
 ) -> None:
-    """Flag units whose latest calibration drifted from their history, model or fleet.
+    """Decide per unit whether its latest calibration drifted from its history or temperature
+    model; also list the absolute-limit and fleet-outlier checks.
 
-    Thresholds, absolute limits, methods and the history temperature tolerance default to the
-    params of the project's fleet.audit stage; --k and --robust-k override them.
+    A unit is flagged when one of its parameter families (biases, scale factors, misalignment,
+    nonlinearity) moved: chi-square of the family's z, Holm over the unit's families, so at most
+    alpha of the units that did not drift are flagged. The table shows the per-unit verdicts, then
+    the per-parameter rows (--json: the rows, each with its unit's verdict in unit_drift and
+    unit_p; --units: the verdicts only). alpha, limits, methods and the history temperature
+    tolerance default to the params of the project's fleet.audit stage.
+
+    Examples:
+    $ strapcal audit --units
+    $ strapcal audit --unit sim-0001 --alpha 0.001 --json
     """
     import polars as pl
 
-    from strapcal.audit import AuditParams, audit_fleet
+    from strapcal.audit import AuditParams, audit_fleet, unit_verdicts
     from strapcal.thermal import models_from_frame
 
     check_lock(project)
@@ -176,14 +205,14 @@ def audit_cmd(
         fail(str(exc))
     try:
         params = AuditParams(
-            k=base.k if k is None else k,
+            alpha=base.alpha if alpha is None else alpha,
             robust_k=base.robust_k if robust_k is None else robust_k,
             abs_limits=dict(base.abs_limits),
             methods=tuple(base.methods),
             history_temp_tol_c=base.history_temp_tol_c,
         )
     except ValueError as exc:
-        fail(f"--k/--robust-k: {exc}")
+        fail(f"--alpha/--robust-k: {exc}")
     try:
         reg = _outputs(project, "fleet.registry", "registry")
         try:
@@ -196,9 +225,20 @@ def audit_cmd(
     result = audit_fleet(reg, params=params, thermal=models, temp_c=temperature)
     if unit is not None:
         result = result.filter(pl.col("unit") == unit)
+    verdicts = unit_verdicts(result)
     if flagged_only:
         result = result.filter(pl.col("flagged"))
-    _print_frame(result, as_json)
+        verdicts = verdicts.filter(
+            pl.col("drift") | (pl.col("limit_flags") > 0) | (pl.col("fleet_flags") > 0)
+        )
+    if units_only:
+        _print_frame(verdicts, as_json)
+        return
+    if as_json:
+        _print_frame(result, True)
+        return
+    _print_frame(verdicts.drop("families"), False)
+    _print_frame(result.select([c for c in _AUDIT_TABLE_COLUMNS if c in result.columns]), False)
 
 
 def export_thermal_cmd(

@@ -8,7 +8,9 @@ Each unit contributes its latest session's value (by session date, then session 
 with ``|z| > 3.5`` (``ReportParams.outlier_z``) flagged; where MAD is 0 the mean absolute
 deviation scaled by 1.2533 replaces ``MAD / 0.6745``. When an ``audit`` table (the drift audit)
 is given, its flagged rows are the outliers and its rows are listed; otherwise the report says the
-audit is absent and computes the outliers itself.
+audit is absent and computes the outliers itself. An audit table with the per-unit decision
+(``unit_drift``, see :mod:`strapcal.audit`) also gives each unit's drift verdict: a column of the
+units table and a verdict table in the audit section.
 
 The unit certificates are linked by relative ``<unit>.html`` hrefs (both reports live in
 ``reports/``). Everything is computed column-wise over all units at once.
@@ -247,6 +249,18 @@ def render_fleet_report(
             f"robust z-scores computed here (median/MAD, |z| > {fmt(params.outlier_z)}), "
             "over each unit's latest session"
         )
+    drift_rows: list[dict[str, Any]] = []
+    drift_of: dict[str, str] = {}
+    if audit is not None and audit.height and "unit_drift" in audit.columns:
+        from strapcal.audit import unit_verdicts
+
+        for v in unit_verdicts(audit).iter_rows(named=True):
+            v["href"] = quote(str(v["unit"]), safe="") + ".html"
+            drift_rows.append(v)
+            drift_of[v["unit"]] = (
+                "drift" if v["drift"] else ("no drift" if v["n_families"] else "not tested")
+            )
+    drift_alpha = drift_rows[0]["alpha"] if drift_rows else None
     audit_state = states["audit"]
     audit_reason = (
         ""
@@ -303,6 +317,7 @@ def render_fleet_report(
                 "passed": not why,
                 "why": "; ".join(why),
                 "outliers": n_out.get(u, 0),
+                "drift": drift_of.get(u, "-"),
             }
         )
     context = {
@@ -315,6 +330,9 @@ def render_fleet_report(
         "outlier_source": outlier_source,
         "audit_rows": audit_rows,
         "audit_reason": audit_reason,
+        "drift_rows": drift_rows,
+        "drift_alpha": drift_alpha,
+        "n_drift": sum(1 for v in drift_rows if v["drift"]),
         "lock_hash": params.lock_hash,
         "lock_entry": params.instance,
         "lock_key": params.key,

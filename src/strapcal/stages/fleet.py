@@ -209,16 +209,30 @@ def fleet_registry(ctx: StageContext, params: RegistryParams) -> dict[str, pl.Da
 
 @dataclass(frozen=True)
 class AuditStageParams:
-    """Drift audit thresholds (see :class:`strapcal.audit.AuditParams`)."""
+    """Drift audit thresholds (see :class:`strapcal.audit.AuditParams`).
 
-    k: float = 2.576
+    ``alpha``: the per-unit false-alarm probability of the drift decision (default 0.01);
+    ``robust_k``: robust z threshold of the separate fleet-outlier check.
+    """
+
+    alpha: float = 0.01
     robust_k: float = 3.5
     abs_limits: Mapping[str, float] = field(default_factory=dict)
     methods: tuple[str, ...] = ("triad_lm", "axis_linear")
     history_temp_tol_c: float = 2.0
 
     def __post_init__(self) -> None:
-        AuditParams(k=self.k, robust_k=self.robust_k, history_temp_tol_c=self.history_temp_tol_c)
+        self.audit_params()
+
+    def audit_params(self) -> AuditParams:
+        """The validated :class:`~strapcal.audit.AuditParams` of these stage params."""
+        return AuditParams(
+            alpha=self.alpha,
+            robust_k=self.robust_k,
+            abs_limits=dict(self.abs_limits),
+            methods=tuple(self.methods),
+            history_temp_tol_c=self.history_temp_tol_c,
+        )
 
 
 @stage(
@@ -231,20 +245,15 @@ class AuditStageParams:
     modules=("strapcal.audit", "strapcal.thermal"),
 )
 def fleet_audit(ctx: StageContext, params: AuditStageParams) -> dict[str, pl.DataFrame]:
-    """Flag units whose latest calibration drifted from their history, model or fleet."""
+    """Decide per unit whether its latest calibration drifted from its history or temperature
+    model (family-wise false-alarm probability ``alpha``); also the limit and fleet checks."""
     thermal = ctx.inputs.get("thermal")
     models = (
         models_from_frame(thermal) if isinstance(thermal, pl.DataFrame) and thermal.height else {}
     )
     audit = audit_fleet(
         ctx.table("registry"),
-        params=AuditParams(
-            k=params.k,
-            robust_k=params.robust_k,
-            abs_limits=dict(params.abs_limits),
-            methods=params.methods,
-            history_temp_tol_c=params.history_temp_tol_c,
-        ),
+        params=params.audit_params(),
         thermal=models,
     )
     return {"audit": audit}

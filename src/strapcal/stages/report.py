@@ -23,6 +23,7 @@ __all__ = ["EXAMPLES", "fleet_report", "unit_report"]
 
 _UNIT_REQUIRED = ("sessions", "segments", "samples")
 _MODULES = (
+    "strapcal.audit",  # the fleet report's per-unit verdicts (unit_verdicts)
     "strapcal.report",
     "strapcal.report._common",
     "strapcal.report.checks",
