@@ -154,6 +154,27 @@ def test_fleet_verdicts_include_failed_stages_and_limits(fleet: dict[str, pl.Dat
     assert re.search(rf"{PLANT_UNIT}</a>.*?FAIL.*?1 limit check\(s\) failed", doc)
 
 
+def test_a_failed_fleet_stage_is_named(fleet: dict[str, pl.DataFrame]) -> None:
+    failures = pl.DataFrame(
+        {
+            "unit": [None, "imu-0002"],
+            "stage": ["registry", "segment"],
+            "error": ["FitError: two rows for unit imu-0003 <contradict>", "no static pose"],
+        },
+        schema={"unit": pl.String, "stage": pl.String, "error": pl.String},
+    )
+    doc = render({**fleet, "failures": failures}).decode()
+    assert "1 fleet stage(s) failed" in doc
+    section = doc[doc.index('<section id="fleet-failures">') :]
+    section = section[: section.index("</section>")]
+    assert re.search(
+        r"<td>registry</td><td>FitError: two rows for unit imu-0003 &lt;contradict&gt;", section
+    )
+    assert "segment" not in section  # a unit's failure stays in that unit's row
+    assert re.search(r"imu-0002</a>.*?FAIL.*?stage segment: no static pose", doc)
+    assert 'id="fleet-failures"' not in render(fleet).decode()
+
+
 def test_deterministic_and_escaped(fleet: dict[str, pl.DataFrame]) -> None:
     evil = "<script>alert(1)</script>"
     inputs = {

@@ -287,8 +287,12 @@ def render_fleet_report(
     failures = frames.get("failures")
     fail_rows = failures.sort(["unit", "stage", "error"]).to_dicts() if failures is not None else []
     failed_units: dict[str, list[str]] = {}
+    fleet_failures: list[dict[str, str]] = []  # collect stages (registry, audit, ...): no unit
     for f in fail_rows:
-        failed_units.setdefault(f["unit"], []).append(f"{f['stage']}: {f['error']}")
+        if f["unit"]:
+            failed_units.setdefault(f["unit"], []).append(f"{f['stage']}: {f['error']}")
+        else:
+            fleet_failures.append({"stage": str(f["stage"]), "error": str(f["error"])})
     have_coefs = set(coefs["unit"].to_list())
     n_sessions: dict[str, int] = {}
     last_date: dict[str, str] = {}
@@ -330,6 +334,7 @@ def render_fleet_report(
         "outlier_source": outlier_source,
         "audit_rows": audit_rows,
         "audit_reason": audit_reason,
+        "fleet_failures": fleet_failures,
         "drift_rows": drift_rows,
         "drift_alpha": drift_alpha,
         "n_drift": sum(1 for v in drift_rows if v["drift"]),
