@@ -14,6 +14,14 @@ ratio of actual to predicted decrease. Without active constraints the iterates a
 Gauss-Newton steps, so the fit converges to the unconstrained (``triad_lm``) answer; a final
 active-set polish solves the last step in closed form so that the two agree to solver precision.
 
+Each pass starts from the minimiser of the same cost found in closed form (Gauss-Newton steps
+whose linearised problem is solved exactly: least squares, Newton on the piecewise-quadratic
+Huber loss, an active set on the signs of the L1 terms; bounds by an active set on the
+parameters). That start is the answer when no bound is active and in the usual bound-active
+cases, so one convex step verifies it; otherwise the convex steps go on from there. A step that
+lands within the step tolerance, well inside the trust region, ends the pass even when the cost
+differs by rounding only.
+
 The problems are DPP-parametrised (``J``, ``r``, bounds, trust radius and L1 weights are
 ``cp.Parameter``), compiled once per process and structure key ``(n_rows, n_free, variant,
 bound pattern)``, and re-solved per unit with Clarabel. cvxpy is imported on first use only.
@@ -320,6 +328,224 @@ def _huber(x: Array, delta: float) -> Array:
     return np.where(a <= delta, x * x, 2.0 * delta * a - delta * delta)
 
 
+# --------------------------------------------------------------------------------------------
+# the start of each pass: (Gauss-)Newton on the same cost in closed form, bounds by active set
+# --------------------------------------------------------------------------------------------
+
+
+def _huber_step(a: Array, e: Array, delta: float, live: NDArray[np.bool_]) -> Array:
+    """Minimiser of ``sum huber(e + a d)`` (no bounds); ``live`` marks rows of nonzero weight.
+
+    Newton on the piecewise quadratic: the normal equations of the rows inside the threshold,
+    the rows beyond it entering linearly; exact once the classification of the rows repeats.
+    Where that step is unavailable (too few rows inside) or does not descend, a
+    majorise-minimise step (least squares weighted ``min(1, delta/|z|)``) is taken instead,
+    which always descends.
+    """
+    k = a.shape[1]
+    d = np.zeros(k)
+    z = e
+    m = float(np.sum(_huber(z, delta)))
+    for _ in range(60):
+        quad = np.abs(z) <= delta
+        if np.count_nonzero(quad & live) >= k:
+            aq = a[quad]
+            g = aq.T @ z[quad] + delta * (a[~quad].T @ np.sign(z[~quad]))
+            try:
+                step = -np.linalg.solve(aq.T @ aq, g)
+            except np.linalg.LinAlgError:
+                step = None
+            if step is not None:
+                zt = z + a @ step
+                mt = float(np.sum(_huber(zt, delta)))
+                if mt <= m:
+                    d, z, m = d + step, zt, mt
+                    if np.array_equal(np.abs(z) <= delta, quad):
+                        break
+                    continue
+        sw = np.sqrt(np.minimum(1.0, delta / np.maximum(np.abs(z), 1e-300)))
+        step = np.linalg.lstsq(a * sw[:, None], -sw * z, rcond=None)[0]
+        zt = z + a @ step
+        mt = float(np.sum(_huber(zt, delta)))
+        if not mt < m:
+            break
+        d, z, m = d + step, zt, mt
+    return d
+
+
+def _lasso_step(
+    a: Array, e: Array, pen: NDArray[np.int_], lam: Array, x0: Array
+) -> tuple[Array, NDArray[np.bool_]] | None:
+    """Exact minimiser of ``|e + a d|^2 + sum_j lam_j |x0_j + d_pen_j|`` (no bounds), by an
+    active set on the signs of the penalised entries; also returns the entries set to zero.
+    None when the sign pattern does not settle (the convex steps then do the work)."""
+    k = a.shape[1]
+    is_pen = np.zeros(k, dtype=bool)
+    is_pen[pen] = True
+    lam_f = np.zeros(k)
+    lam_f[pen] = lam
+    x0_f = np.zeros(k)
+    x0_f[pen] = x0
+    gram = a.T @ a
+    ae = a.T @ e
+    try:
+        d_ls = np.linalg.solve(gram, -ae)
+    except np.linalg.LinAlgError:
+        return None
+    z = x0_f + d_ls
+    # soft threshold of the unpenalised solution (exact for an orthonormal design)
+    s = np.where(is_pen, np.where(np.abs(z) > 0.5 * lam_f, np.sign(z), 0.0), 0.0)
+    for _ in range(3 * len(pen) + 3):
+        zero = is_pen & (s == 0)
+        free = ~zero
+        d = np.zeros(k)
+        d[zero] = -x0_f[zero]
+        rhs = -(ae[free] + gram[np.ix_(free, zero)] @ d[zero] + 0.5 * lam_f[free] * s[free])
+        try:
+            d[free] = np.linalg.solve(gram[np.ix_(free, free)], rhs)
+        except np.linalg.LinAlgError:
+            return None
+        g = 2.0 * (ae + gram @ d)  # gradient of the squares
+        flip = is_pen & (s != 0) & (np.sign(x0_f + d) != s)
+        enter = zero & (np.abs(g) > lam_f * (1.0 + 1e-9))
+        if not flip.any() and not enter.any():
+            return d, zero
+        s[flip] = 0.0
+        s[enter] = -np.sign(g[enter])
+    return None
+
+
+def _newton_start(
+    p: Array,
+    *,
+    residual: Callable[[Array], Array],
+    jacobian: Callable[[Array], Array],
+    cols: NDArray[np.int_],
+    w: Array,
+    lo: Array,
+    hi: Array,
+    loss: Literal["l2", "huber"],
+    delta: float,
+    l1_sel: NDArray[np.int_],
+    lam_phys: Array,
+    max_iter: int = 30,
+) -> Array:
+    """Start for the convex steps: the minimiser of the fit's own cost from ``p`` (inside the
+    bounds ``lo``/``hi``) by Gauss-Newton, each step the exact minimiser of the linearised cost,
+    with step halving on the true cost.
+
+    Bounds enter each step by a simple active set: parameters on a bound that the gradient
+    pushes outwards stay there, and parameters whose step would cross a bound are put on it and
+    the rest re-solved. Exact when no bound is active, and in the usual bound-active cases, so
+    that a single convex step then only verifies it; when the active set guessed here is not
+    the right one, the convex steps correct it from there.
+    """
+    if loss == "huber" and l1_sel.size:
+        return p  # no closed-form step for this combination: the convex steps start at p
+    l1_cols = cols[l1_sel]
+    k = len(cols)
+    live = w > 0
+    is_pen = np.zeros(k, dtype=bool)
+    is_pen[l1_sel] = True
+
+    def evaluate(q: Array) -> tuple[Array, float]:
+        e = residual(q) * w
+        c = float(e @ e) if loss == "l2" else float(np.sum(_huber(e, delta)))
+        return e, (c + float(np.sum(lam_phys * np.abs(q[l1_cols]))) if l1_cols.size else c)
+
+    def free_step(
+        a: Array, e: Array, sub: NDArray[np.bool_], lam: Array, x0: Array
+    ) -> tuple[Array, NDArray[np.bool_]] | None:
+        """Unbounded minimiser of the linearised cost over the columns ``sub``."""
+        if loss == "huber":
+            return _huber_step(a, e, delta, live), np.zeros(a.shape[1], dtype=bool)
+        pen = np.flatnonzero(is_pen[sub])
+        if pen.size:
+            return _lasso_step(a, e, pen, lam[sub[is_pen]], x0[sub[is_pen]])
+        d = np.asarray(np.linalg.lstsq(a, -e, rcond=None)[0], dtype=np.float64)
+        return d, np.zeros(a.shape[1], dtype=bool)
+
+    q = p.copy()
+    e, cost = evaluate(q)
+    prev = math.inf
+    for _ in range(max_iter):
+        a = jacobian(q)[:, cols] * w[:, None]
+        scale = np.linalg.norm(a, axis=0)
+        scale[scale == 0] = 1.0
+        a = a / scale
+        lam = lam_phys / scale[l1_sel]
+        x0 = q[l1_cols] * scale[l1_sel]
+        # step limits in scaled units, and the parameters already on a bound
+        lo_s = (lo[cols] - q[cols]) * scale
+        hi_s = (hi[cols] - q[cols]) * scale
+        psi = 2.0 * (e if loss == "l2" else np.clip(e, -delta, delta))
+        g = a.T @ psi
+        g[l1_sel] += lam * np.sign(x0)
+        at_lo = (lo_s == 0) & (g > 0)
+        at_hi = (hi_s == 0) & (g < 0)
+        ds = np.zeros(k)
+        zero = np.zeros(k, dtype=bool)
+        ok = True
+        for _fix in range(k + 1):
+            sub = ~(at_lo | at_hi)
+            ds = np.where(at_lo, lo_s, np.where(at_hi, hi_s, 0.0))
+            zero = np.zeros(k, dtype=bool)
+            if not sub.any():
+                break
+            out = free_step(a[:, sub], e + a[:, ~sub] @ ds[~sub], sub, lam, x0)
+            if out is None or not np.all(np.isfinite(out[0])):
+                ok = False
+                break
+            ds[sub], zero[sub] = out
+            over_lo = sub & (ds < lo_s)
+            over_hi = sub & (ds > hi_s)
+            if not over_lo.any() and not over_hi.any():
+                break
+            at_lo |= over_lo
+            at_hi |= over_hi
+        if not ok:
+            break
+        size = float(np.max(np.abs(ds)))
+        if size < 1e-9:
+            break  # converged: q is within a billionth of a standard error of the minimiser
+        t = 1.0
+        while True:
+            trial = q.copy()
+            trial[cols] += t * ds / scale
+            if t == 1.0:  # exactly on the bound or zero, not there up to rounding
+                trial[cols[at_lo]] = lo[cols[at_lo]]
+                trial[cols[at_hi]] = hi[cols[at_hi]]
+                trial[cols[zero]] = 0.0
+            trial = np.clip(trial, lo, hi)
+            e_t, c_t = evaluate(trial)
+            # a step this small (in standard errors) changes the cost by rounding only
+            if c_t <= cost or size < 1e-6:
+                break
+            t *= 0.5
+            if t < 1e-4:
+                return q
+        q, e, cost = trial, e_t, c_t
+        if size < 1e-6 and size > 0.5 * prev:
+            break  # stalled at the rounding level of the residual
+        prev = size
+    return q
+
+
+def _last_value(fn: Callable[[Array], Array]) -> Callable[[Array], Array]:
+    """``fn`` remembering its last argument and result: the fit evaluates the residual and the
+    Jacobian repeatedly at an unchanged point (start, convex step, polish, standard errors)."""
+    last: list[Array] = []
+
+    def cached(q: Array) -> Array:
+        if last and np.array_equal(last[0], q):
+            return last[1]
+        out = fn(q)
+        last[:] = [np.array(q, dtype=np.float64), out]
+        return out
+
+    return cached
+
+
 def solve_scp(
     *,
     residual: Callable[[Array], Array],
@@ -340,6 +566,10 @@ def solve_scp(
     ideal_jacobian: Array | None = None,
 ) -> dict[str, Any]:
     """Generic sequential convex fit of ``residual(p)`` (see module docstring).
+
+    Each pass starts from the minimiser of the same cost without bounds (Gauss-Newton steps in
+    closed form, clipped into the box): when no bound is active this is the answer and a single
+    convex step verifies it; otherwise the convex steps enforce the bounds from there.
 
     Parameters
     ----------
@@ -366,26 +596,29 @@ def solve_scp(
         ``params, se, observable, converged, n_iter, cost, active, outliers, rank, condition,
         messages`` (assembled into :class:`ConvexFit` by the public wrappers).
     """
+    residual, jacobian = _last_value(residual), _last_value(jacobian)
     p = np.array(p0, dtype=np.float64)
     k_all = len(names)
-    w = (
-        1.0
-        / np.broadcast_to(
-            np.asarray(sigma, dtype=np.float64), (len(residual(np.asarray(p0, dtype=np.float64))),)
-        )
-    ).copy()
+    r_start = residual(p)
+    n = len(r_start)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,))
+    w = 1.0 / sig
     bnd = dict(bounds or {})
     lo_full = np.full(k_all, -np.inf)
     hi_full = np.full(k_all, np.inf)
     for name, (lo, hi) in bnd.items():
         j = names.index(name)
         lo_full[j], hi_full[j] = lo, hi
-    p = np.clip(p, lo_full, hi_full)
+    clipped = np.clip(p, lo_full, hi_full)
+    jac_p = jacobian(clipped)
+    if not np.array_equal(clipped, p):
+        r_start = residual(clipped)
+    p = clipped
     messages: list[str] = []
 
     # observability at the start: rank of the column-scaled whitened Jacobian     (arch. 4)
     free = np.array([n not in fixed for n in names])
-    j0 = (jacobian(p) if ideal_jacobian is None else np.asarray(ideal_jacobian)) * w[:, None]
+    j0 = (jac_p if ideal_jacobian is None else np.asarray(ideal_jacobian)) * w[:, None]
     if not np.all(np.isfinite(j0)):
         raise FitError("convex fit: non-finite Jacobian at the start point; check the inputs")
     observable = free.copy()
@@ -409,26 +642,29 @@ def solve_scp(
     k = len(cols)
     if k == 0:
         raise FitError("convex fit: no parameter is observable from these data")
-    n = len(w)
-
-    def cost_of(q: Array) -> float:
-        e = residual(q) * w
-        base = float(np.sum(e * e)) if loss == "l2" else float(np.sum(_huber(e, huber_delta)))
-        if l1_sel.size:
-            base += float(np.sum(lam_phys * np.abs(q[cols[l1_sel]])))
-        return base
 
     l1_sel = np.array([i for i, j in enumerate(cols) if names[j] in l1_names], dtype=int)
+    l1_cols = cols[l1_sel]
     lam_phys = np.zeros(0)
     if l1_sel.size:
         # lambda_j = 2 k / se_j: soft threshold at k standard errors (orthogonal-design lasso)
-        jf = (jacobian(p) * w[:, None])[:, cols]
+        jf = (jac_p * w[:, None])[:, cols]
         cov = np.linalg.pinv(jf.T @ jf)
         se0 = np.sqrt(np.maximum(np.diag(cov)[l1_sel], 1e-300))
         lam_phys = 2.0 * l1_weight / se0
-    lo_sel = tuple(i for i, j in enumerate(cols) if math.isfinite(lo_full[j]))
-    hi_sel = tuple(i for i, j in enumerate(cols) if math.isfinite(hi_full[j]))
-    comp = _compiled(n, k, loss, huber_delta, lo_sel, hi_sel, tuple(int(i) for i in l1_sel))
+
+    def evaluate(q: Array, r: Array | None = None) -> tuple[Array, float]:
+        """Whitened residual and true cost (loss plus L1 penalty) at ``q`` (residual ``r``)."""
+        e = (residual(q) if r is None else r) * w
+        base = float(e @ e) if loss == "l2" else float(np.sum(_huber(e, huber_delta)))
+        if l1_sel.size:
+            base += float(np.sum(lam_phys * np.abs(q[l1_cols])))
+        return e, base
+
+    lo_sel = [i for i, j in enumerate(cols) if math.isfinite(lo_full[j])]
+    hi_sel = [i for i, j in enumerate(cols) if math.isfinite(hi_full[j])]
+    lo_cols, hi_cols = cols[lo_sel], cols[hi_sel]
+    comp = _compiled(n, k, loss, huber_delta, tuple(lo_sel), tuple(hi_sel), tuple(map(int, l1_sel)))
 
     rejected = np.zeros(n, dtype=bool)
     converged = False
@@ -437,21 +673,41 @@ def solve_scp(
     # set (below), so the convex iterations may stop once the active set has settled
     step_tol = 1e-3 if (loss == "l2" and not l1_sel.size) else tol * 1e4
     for _pass in range(4):  # Huber: gross outliers (|e| > reject_sigma) get zero weight
+        e_p, cost = evaluate(p)
+        start = np.clip(
+            _newton_start(
+                p,
+                residual=residual,
+                jacobian=jacobian,
+                cols=cols,
+                w=w,
+                lo=lo_full,
+                hi=hi_full,
+                loss=loss,
+                delta=huber_delta,
+                l1_sel=l1_sel,
+                lam_phys=lam_phys,
+            ),
+            lo_full,
+            hi_full,
+        )
+        e_s, cost_s = evaluate(start)
+        if cost_s <= cost:
+            p, e_p, cost = start, e_s, cost_s
         tr = np.full(k, 1e4)
-        cost = cost_of(p)
         for it in range(1, max_iter + 1):  # noqa: B007 (it is reported after the loop)
             jw = jacobian(p)[:, cols] * w[:, None]
             scale = np.linalg.norm(jw, axis=0)
             scale[scale == 0] = 1.0
             comp.J.value = jw / scale
-            comp.r.value = residual(p) * w
+            comp.r.value = e_p
             comp.tr.value = tr
             if comp.lo is not None:
-                comp.lo.value = (lo_full[cols] - p[cols])[list(lo_sel)] * scale[list(lo_sel)]
+                comp.lo.value = (lo_full[lo_cols] - p[lo_cols]) * scale[lo_sel]
             if comp.hi is not None:
-                comp.hi.value = (hi_full[cols] - p[cols])[list(hi_sel)] * scale[list(hi_sel)]
+                comp.hi.value = (hi_full[hi_cols] - p[hi_cols]) * scale[hi_sel]
             if comp.pa is not None and comp.lam is not None:
-                comp.pa.value = p[cols[l1_sel]] * scale[l1_sel]
+                comp.pa.value = p[l1_cols] * scale[l1_sel]
                 comp.lam.value = lam_phys / scale[l1_sel]
             ds = _solve(comp)
             if ds is None:
@@ -464,12 +720,23 @@ def solve_scp(
             step = np.zeros(k_all)
             step[cols] = ds / scale
             trial = np.clip(p + step, lo_full, hi_full)
-            new_cost = cost_of(trial)
+            e_t, new_cost = evaluate(trial)
             actual = cost - new_cost
             predicted = cost - pred
+            size = float(np.max(np.abs(ds)))
+            if (
+                new_cost > cost
+                and size < step_tol
+                and np.all(np.abs(ds) < 0.5 * tr)
+                and actual >= -1e-9 * max(cost, 1.0)
+            ):
+                # the model's optimum, well inside the trust region, is within the step
+                # tolerance of p: p is the answer and the cost difference is rounding
+                converged = True
+                break
             if new_cost <= cost or actual >= -1e-14 * max(cost, 1.0):
-                p = trial
-                small = np.max(np.abs(ds)) < step_tol or abs(actual) <= tol * max(cost, 1e-30)
+                p, e_p = trial, e_t
+                small = size < step_tol or abs(actual) <= tol * max(cost, 1e-30)
                 cost = new_cost
                 rho = actual / predicted if predicted > 0 else 1.0
                 if rho > 0.75:
@@ -487,14 +754,11 @@ def solve_scp(
 
         if loss != "huber" or not math.isfinite(reject_sigma):
             break
-        e_now = residual(p) * w
-        gross = (np.abs(e_now) > reject_sigma) & ~rejected
+        gross = (np.abs(e_p) > reject_sigma) & ~rejected
         if not gross.any():
             break
         rejected |= gross
         w[gross] = 0.0
-        cost = cost_of(p)
-        tr = np.full(k, 1e4)
         converged = False
     # active bounds
     active: list[ActiveConstraint] = []
@@ -515,15 +779,11 @@ def solve_scp(
     # zeroed L1 angles are held as well
     zero_l1 = np.zeros(k_all, dtype=bool)
     if l1_sel.size:
-        for j in cols[l1_sel]:
+        for j in l1_cols:
             if abs(p[j]) < 1e-9:
                 zero_l1[j] = True
                 p[j] = 0.0
 
-    e = residual(p) / np.asarray(sigma, dtype=np.float64) * np.ones(n)
-    outliers = (
-        ((np.abs(e) > huber_delta) | rejected) if loss == "huber" else np.zeros(n, dtype=bool)
-    )
     inner = np.array([j for j in cols if not on_bound[j] and not zero_l1[j]], dtype=int)
 
     # active-set polish: squared loss, nothing penalised -> finish with closed-form GN steps
@@ -531,17 +791,22 @@ def solve_scp(
         for _ in range(3):
             jw = jacobian(p)[:, inner] * w[:, None]
             dp = np.linalg.lstsq(jw, -residual(p) * w, rcond=None)[0]
+            if np.max(np.abs(dp * np.linalg.norm(jw, axis=0))) < 1e-9:
+                break  # within a billionth of a standard error: the rest is rounding
             p[inner] += dp
-            if np.max(np.abs(dp * np.linalg.norm(jw, axis=0))) < 1e-12:
-                break
-        cost = cost_of(p)
+    r_fin = residual(p)
+    e_fin, cost = evaluate(p, r_fin)
+    e = r_fin / sig
+    outliers = (
+        ((np.abs(e) > huber_delta) | rejected) if loss == "huber" else np.zeros(n, dtype=bool)
+    )
 
     # standard errors from the inliers, inflated by the reduced chi-square when above one
     se = np.full(k_all, np.nan)
     if inner.size:
         keep = ~outliers
         jw = (jacobian(p) * w[:, None])[keep][:, inner]
-        ew = (residual(p) * w)[keep]
+        ew = e_fin[keep]
         dof = max(int(keep.sum()) - inner.size, 0)
         s2 = max(1.0, float(ew @ ew) / dof) if dof > 0 else 1.0
         try:
@@ -563,7 +828,7 @@ def solve_scp(
         "rank": rank,
         "condition": condition,
         "messages": tuple(messages),
-        "rms": float(np.sqrt(np.mean(residual(p) ** 2))),
+        "rms": float(np.sqrt(np.mean(r_fin**2))),
     }
 
 

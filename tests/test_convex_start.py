@@ -1,0 +1,132 @@
+"""The closed-form start of the convex fits: exact without active bounds, bounded when active.
+
+A fit whose bound is active must equal the fit with that parameter held on the bound (the
+constrained optimum of a smooth problem), whichever variant; without active bounds a single
+convex step verifies the start.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from strapcal.fit.convex import DEFAULT_ACC_BOUNDS, fit_acc_convex, solve_scp
+from strapcal.fit.residuals import acc_norm_jacobian, acc_norm_residual
+from strapcal.fit.triad import fit_acc_triad
+from strapcal.models import acc_inverse
+
+G = 9.80665
+SNL = ("S_nl_x", "S_nl_y", "S_nl_z")
+TRUTH = np.r_[1.5e-3, -2e-3, 8e-4, 0.08, -0.05, 0.12, 0.01, -0.02, 0.005, 0, 0, 0]
+DS_X = 6  # index of dS_x; truth 0.01, bound 0.0095 is about 7 standard errors inside it
+
+
+def _eighteen() -> np.ndarray:
+    d = [np.eye(3)[i] * s for i in range(3) for s in (1, -1)]
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        for si in (1, -1):
+            for sj in (1, -1):
+                v = np.zeros(3)
+                v[i], v[j] = si, sj
+                d.append(v / np.sqrt(2))
+    return np.array(d) * G
+
+
+def _data(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    return acc_inverse(TRUTH, _eighteen()) + rng.normal(scale=2e-3, size=(18, 3))
+
+
+def test_no_active_bound_is_verified_by_one_convex_step() -> None:
+    f = _data(31)
+    fit = fit_acc_convex(f_o=f, g_local=G, sigma=2e-3, bounds=DEFAULT_ACC_BOUNDS, fixed=SNL)
+    ref = fit_acc_triad(f, sigma=np.full((18, 3), 2e-3), g_local=G, fixed=dict.fromkeys(SNL, 0.0))
+    assert fit.converged and not fit.active and fit.n_iter == 1
+    np.testing.assert_allclose(fit.params, ref.vector, atol=1e-9)
+
+
+def test_active_bound_equals_triad_lm_held_on_the_bound() -> None:
+    f = _data(32)
+    bounds = {**DEFAULT_ACC_BOUNDS, "dS_x": (-0.15, 0.0095)}
+    fit = fit_acc_convex(f_o=f, g_local=G, sigma=2e-3, bounds=bounds, fixed=SNL)
+    held = {**dict.fromkeys(SNL, 0.0), "dS_x": 0.0095}
+    ref = fit_acc_triad(f, sigma=np.full((18, 3), 2e-3), g_local=G, fixed=held)
+    assert fit.converged
+    assert [(a.parameter, a.bound) for a in fit.active] == [("dS_x", "upper")]
+    assert fit.value("dS_x") == 0.0095
+    np.testing.assert_allclose(fit.params, ref.vector, atol=1e-8)
+    assert np.isnan(fit.se[DS_X])  # held on a bound: no Gaussian uncertainty
+
+
+def test_huber_active_bound_equals_huber_held_on_the_bound() -> None:
+    f = _data(33)
+    f[7] *= 1.03  # a knocked pose: rejected
+    bounds = {**DEFAULT_ACC_BOUNDS, "dS_x": (-0.15, 0.0095)}
+    fit = fit_acc_convex(f_o=f, g_local=G, sigma=2e-3, bounds=bounds, fixed=SNL, variant="huber")
+    start = np.zeros(12)
+    start[DS_X] = 0.0095
+    held = fit_acc_convex(
+        f_o=f,
+        g_local=G,
+        sigma=2e-3,
+        p0=start,
+        bounds={k: v for k, v in bounds.items() if k != "dS_x"},
+        fixed=(*SNL, "dS_x"),
+        variant="huber",
+    )
+    assert fit.converged and held.converged and not held.active
+    assert [(a.parameter, a.bound) for a in fit.active] == [("dS_x", "upper")]
+    np.testing.assert_allclose(fit.params, held.params, atol=1e-8)
+    np.testing.assert_array_equal(fit.outliers, held.outliers)
+    assert fit.outliers[7]
+
+
+def test_l1_active_bound_satisfies_the_optimality_conditions() -> None:
+    """Sub-gradient (KKT) conditions of the L1 fit with an active bound, from its definition:
+    squares plus ``lambda_j |theta_j|`` with ``lambda_j = 2 l1_weight / se_j`` at the start."""
+    f = _data(34)
+    bounds = {**DEFAULT_ACC_BOUNDS, "dS_x": (-0.15, 0.0095)}
+    weight = 5.0  # theta_zx (truth 8e-4, about 4 standard errors) is set to zero
+    fit = fit_acc_convex(
+        f_o=f, g_local=G, sigma=2e-3, bounds=bounds, fixed=SNL, variant="l1", l1_weight=weight
+    )
+    assert fit.converged
+    assert [(a.parameter, a.bound) for a in fit.active] == [("dS_x", "upper")]
+    free = np.arange(9)
+    jw0 = acc_norm_jacobian(np.zeros(12), f, G)[:, free] / 2e-3
+    se0 = np.sqrt(np.diag(np.linalg.inv(jw0.T @ jw0)))[:3]
+    lam = 2.0 * weight / se0
+    jw = acc_norm_jacobian(fit.params, f, G)[:, free] / 2e-3
+    grad = 2.0 * jw.T @ (acc_norm_residual(fit.params, f, G) / 2e-3)  # of the squares
+    unit = np.linalg.norm(jw, axis=0)  # gradients per standard-error-sized step
+    theta = fit.params[:3]
+    zero = theta == 0.0
+    assert zero.tolist() == [False, False, True]
+    np.testing.assert_allclose(
+        (grad[:3] + lam * np.sign(theta))[~zero] / unit[:3][~zero], 0.0, atol=1e-6
+    )
+    assert np.all(np.abs(grad[:3][zero]) <= lam[zero] * (1 + 1e-6))
+    np.testing.assert_allclose(
+        np.delete(grad[3:9], DS_X - 3) / np.delete(unit[3:9], 3), 0, atol=1e-6
+    )
+    assert grad[DS_X] < 0  # the cost falls towards larger dS_x: the upper bound holds it
+
+
+def test_coupled_bounds_release_the_one_not_needed() -> None:
+    """Both parameters leave the box unconstrained, but only one bound binds: the start puts
+    both on their bounds, and the fit must release the second."""
+    h = np.array([[1.0, -0.9], [-0.9, 1.0]])
+    a = np.vstack([np.linalg.cholesky(h).T, np.zeros((1, 2))])  # a.T a = h
+    p_star = np.array([3.0, 1.5])
+    b = a @ p_star
+    fit = solve_scp(
+        residual=lambda p: a @ p - b,
+        jacobian=lambda p: a,
+        p0=np.zeros(2),
+        names=("u", "v"),
+        sigma=1.0,
+        bounds={"u": (-1.0, 1.0), "v": (-1.0, 1.0)},
+    )
+    # u on its upper bound; v = v* - (h_vu / h_vv) (u - u*) = 1.5 - 0.9 * 2 = -0.3, inside
+    np.testing.assert_allclose(fit["params"], [1.0, -0.3], atol=1e-9)
+    assert [(c.parameter, c.bound) for c in fit["active"]] == [("u", "upper")]
+    assert fit["converged"]
