@@ -452,3 +452,53 @@ def test_simulated_sessions_every_step_found_inside_its_true_interval(
         ang = np.abs(rot["angle_deg"].to_numpy())
         err = np.abs(np.linalg.norm(vec, axis=1) - ang)
         assert np.all(err < 0.08 * ang + 3.0)
+
+
+def _gravity_label(g: np.ndarray) -> str:
+    return "".join(f"{'+' if g[j] > 0 else '-'}{a}" for j, a in enumerate("xyz") if abs(g[j]) > 0.3)
+
+
+def _circles_off_nominal():
+    """15 poses 45 deg apart around the xz and yz circles, read 0.35 g off nominal on x and y."""
+    items: list = [("hold", 2.0)]
+    for ax in ("y", "x"):
+        for _ in range(7):
+            items += [("turn", ax, 45.0, 1.0), ("hold", 2.0)]
+        items.append(("turn", ax, 45.0, 1.0))  # back to +z
+    rec = build(items[:-1], fs=FS)
+    samples = samples_frame(rec, seed=4).with_columns(
+        pl.col("acc_x") - 0.35 * G0, pl.col("acc_y") - 0.35 * G0, pl.col("acc_z") + 0.05 * G0
+    )
+    return rec, samples, [_gravity_label(g) for g in rec.holds_g]
+
+
+def test_poses_matched_when_the_nominal_offset_is_a_third_of_a_g_off() -> None:
+    # as the reference paper's ADXL202 against the nominal 0.5 duty cycle, several nominal
+    # directions lie beyond gravity_tol_deg from the commanded gravity while a neighbouring pose
+    # (45 deg away) is nearly as close: the per-axis correction from the matched poses must still
+    # give every pose its own step
+    rec, samples, labels = _circles_off_nominal()
+    assert len(labels) == 15 and len(set(labels)) == 14  # -z is held twice
+    nominal = samples.select("acc_x", "acc_y", "acc_z").to_numpy() / G0
+    worst = max(
+        float(np.degrees(np.arccos(np.clip(g @ (m / np.linalg.norm(m)), -1, 1))))
+        for (h0, h1), g in zip(rec.holds, rec.holds_g, strict=True)
+        for m in [nominal[h0:h1].mean(axis=0)]
+    )
+    assert worst > SegmentParams().gravity_tol_deg + 3.0  # the case is one the nominal misses
+    res = detect(samples, parse(static_yaml(labels), source="<t>"))
+    st = res.segments.filter(pl.col("kind") == "static").sort("i_start")
+    assert st["rejected"].to_list() == [None] * 15
+    assert st["step"].to_list() == list(range(15))
+
+
+def test_correction_leaves_a_pose_held_wrongly_unmatched() -> None:
+    # the correction is fitted from the poses that match; it cannot make a pose held in the wrong
+    # orientation fit its step: hold 2 (-x) where the schedule asks -y
+    _, samples, labels = _circles_off_nominal()
+    assert labels[2] == "-x"
+    wrong = [*labels[:2], "-y", *labels[3:]]
+    res = detect(samples, parse(static_yaml(wrong), source="<t>"))
+    st = res.segments.filter(pl.col("kind") == "static").sort("i_start")
+    assert st["step"].to_list() == [0, 1, None, *range(3, 15)]
+    assert st["rejected"].to_list() == [None, None, "unmatched", *[None] * 12]

@@ -33,8 +33,17 @@ Method
    are strokes of one turn (a re-grip pause) and are merged. Rate plateaus are
    segments of their own only when the protocol has rate steps; otherwise a steady turn is part
    of a rotation.
-7. Segments are matched to protocol steps (:mod:`strapcal.segment.match`) and rejected segments
-   get a reason: ``too_short``, ``saturated`` (a sample at the sensor model's rails),
+7. Segments are matched to protocol steps (:mod:`strapcal.segment.match`). The nominal conversion
+   can be far from a real unit's (the reference paper's ADXL202 reads 0.2-0.3 g off at 0 g), so a
+   static pose's nominal direction may lie more than ``gravity_tol_deg`` from its commanded
+   gravity while another pose is nearly as close. The matched still poses therefore give a
+   per-axis affine correction of the nominal acceleration (offset and scale, least squares
+   against the commanded gravity; only for an axis with at least three such poses whose commanded
+   components span 1 g), and the matching is repeated with the corrected directions until the
+   matched pairs stop changing (at most :data:`_REFINE_PASSES` times). Corrected directions are
+   off by misalignment and mount errors only (a few degrees), so a few mg of bias cannot move a
+   pose across the tolerance. Rejected segments get a reason: ``too_short``, ``saturated`` (a
+   sample at the sensor model's rails),
    ``moving`` (the trimmed segment's own variance exceeds ``moving_factor`` times the threshold:
    slow creep that windows do not see), ``unmatched`` or ``duplicate`` (a further segment
    compatible with a step that another segment matched better).
@@ -91,6 +100,11 @@ EXTRA_COLUMNS: dict[str, pl.DataType] = {
 SEGMENT_COLUMNS: dict[str, pl.DataType] = {**SEGMENTS, **EXTRA_COLUMNS}
 
 _UNUSABLE_PENALTY = 2.0
+#: Largest number of matching passes with the per-axis corrected acceleration (step 7).
+_REFINE_PASSES = 3
+#: An axis is corrected only with this many matched still poses spanning ``_REFINE_SPAN`` (g).
+_REFINE_MIN_POSES = 3
+_REFINE_SPAN = 1.0
 
 
 @dataclass(frozen=True)
@@ -125,8 +139,9 @@ class SegmentParams:
     moving_factor
         A segment whose own variance exceeds this multiple of the threshold is ``moving``.
     gravity_tol_deg
-        Largest angle between commanded gravity and the nominal mean acceleration direction
-        (mount errors, misalignment and nominal-offset errors included).
+        Largest angle between commanded gravity and the mean acceleration direction: nominal in
+        the first matching pass (mount errors, misalignment and nominal-offset errors included),
+        then corrected per axis from the matched poses (module docstring, step 7).
     rate_tol_dps, rate_tol_rel
         Largest rate error ``rate_tol_dps + rate_tol_rel * |commanded|`` for rate matching.
     angle_tol_deg, angle_tol_rel
@@ -418,6 +433,45 @@ def _score_matrix(
     return MATCH_WEIGHT + q + (bonus - penalty)[:, None]
 
 
+def _match_correction(
+    segs: list[_Seg], pairs: list[tuple[int, int]], steps: tuple[Step, ...], *, acc: Array
+) -> tuple[Array, Array] | None:
+    """Per-axis ``(offset, scale)`` with ``acc ~ offset + scale * g_cmd`` from the matched poses.
+
+    Least squares over the matched, usable static segments with a commanded gravity, per axis
+    where at least :data:`_REFINE_MIN_POSES` of them span :data:`_REFINE_SPAN` of commanded
+    component; other axes (and implausible fits: scale outside 0.5..2, offset beyond 1 g) keep
+    the nominal ``(0, 1)``. ``None`` when no axis can be corrected.
+    """
+    means: list[Array] = []
+    cmds: list[Array] = []
+    for i, k in pairs:
+        c, g = segs[i], steps[k].gravity
+        if c.kind != "static" or c.reason is not None or g is None:
+            continue
+        gv = np.asarray(g, dtype=np.float64)
+        nrm = float(np.linalg.norm(gv))
+        if nrm <= 0:
+            continue
+        means.append(acc[c.i0 : c.i1].mean(axis=0))
+        cmds.append(gv / nrm)
+    if len(means) < _REFINE_MIN_POSES:
+        return None
+    m, g_cmd = np.array(means), np.array(cmds)
+    offset, scale = np.zeros(3), np.ones(3)
+    changed = False
+    for ax in range(3):
+        x = g_cmd[:, ax]
+        if float(x.max() - x.min()) < _REFINE_SPAN:
+            continue
+        design = np.stack([np.ones_like(x), x], axis=1)
+        (c0, k0), *_ = np.linalg.lstsq(design, m[:, ax], rcond=None)
+        if 0.5 < k0 < 2.0 and abs(c0) < 1.0:
+            offset[ax], scale[ax] = c0, k0
+            changed = True
+    return (offset, scale) if changed else None
+
+
 def detect_segments(
     samples: pl.DataFrame,
     *,
@@ -625,6 +679,17 @@ def detect_segments(
     if order and steps:
         score = _score_matrix(order, steps, acc=acc, gyr=gyr, rest=rest, params=params)
         pairs = align(score)
+        # step 7: match again with the acceleration corrected per axis from the matched poses
+        for _ in range(_REFINE_PASSES):
+            corr = _match_correction(order, pairs, steps, acc=acc)
+            if corr is None:
+                break
+            acc_c = (acc - corr[0]) / corr[1]
+            score = _score_matrix(order, steps, acc=acc_c, gyr=gyr, rest=rest, params=params)
+            new_pairs = align(score)
+            if new_pairs == pairs:
+                break
+            pairs = new_pairs
         for i, k in pairs:
             order[i].step = k
             order[i].label = steps[k].label or None
