@@ -8,8 +8,9 @@ Usage: ``python benchmarks/convex.py [--quick]``; writes ``benchmarks/results/co
 4. Re-solve time after the first compile (DPP + Clarabel), accelerometer and gyro (vector and
    norm references), each variant: per convex solve, per unit fit (the whole public call on a
    fresh unit's data), convex solves per unit; with the bounds of the stage (all parameters) and
-   the acceptance case (one bound, nonlinearity fixed); plus a case with an active bound and a
-   bumped pose. Target: per unit <= 5 ms (TARGET_MS).
+   the acceptance case (one bound, nonlinearity fixed); plus a case with an active bound, one
+   with a bound far inside the truth (many rows beyond the Huber threshold) and a bumped pose.
+   Target: per unit <= 5 ms (TARGET_MS).
 5. Raw counts (simulator ``consumer_mems`` unit, no nominal scale used): ellipsoid start vs a
    good start, same answer.
 6. Apply round trip: simulate -> calibrate (ellipsoid + box) -> apply to fresh poses: the error
@@ -85,6 +86,8 @@ def scenarios() -> dict[str, Callable[[int, str], Any]]:
     """Timing cases: name -> fit(seed, variant), each call one fresh unit."""
     # truth 0.01, about 7 standard errors beyond the upper bound: active in every unit
     acc_active = {**DEFAULT_ACC_BOUNDS, "dS_x": (-0.15, 0.0095)}
+    # truth far beyond the bound: the x poses are held 10-35 standard errors off
+    acc_far = {**DEFAULT_ACC_BOUNDS, "dS_x": (-0.15, 0.005)}
 
     def gyr(mode: str) -> Callable[[int, str], Any]:
         def fit(seed: int, variant: str) -> Any:
@@ -110,6 +113,9 @@ def scenarios() -> dict[str, Callable[[int, str], Any]]:
         ),
         "acc dS_x bound active": lambda seed, v: fit_acc_convex(
             f_o=data(seed), g_local=G0, sigma=2e-3, bounds=acc_active, variant=v
+        ),
+        "acc dS_x bound far inside": lambda seed, v: fit_acc_convex(
+            f_o=data(seed), g_local=G0, sigma=2e-3, fixed=SNL, bounds=acc_far, variant=v
         ),
         "acc bumped pose": lambda seed, v: fit_acc_convex(
             f_o=_bumped(seed),

@@ -8,11 +8,12 @@ convex step verifies the start.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from strapcal.fit.convex import DEFAULT_ACC_BOUNDS, fit_acc_convex, solve_scp
 from strapcal.fit.residuals import acc_norm_jacobian, acc_norm_residual
 from strapcal.fit.triad import fit_acc_triad
-from strapcal.models import acc_inverse
+from strapcal.models import ACC_PARAMS, acc_inverse
 
 G = 9.80665
 SNL = ("S_nl_x", "S_nl_y", "S_nl_z")
@@ -130,3 +131,91 @@ def test_coupled_bounds_release_the_one_not_needed() -> None:
     np.testing.assert_allclose(fit["params"], [1.0, -0.3], atol=1e-9)
     assert [(c.parameter, c.bound) for c in fit["active"]] == [("u", "upper")]
     assert fit["converged"]
+
+
+def _huber_cost(x: np.ndarray, f: np.ndarray, free: np.ndarray) -> tuple[float, np.ndarray]:
+    """Exact nonlinear Huber cost (delta 2, whitened by 2e-3) and its gradient."""
+    p = np.zeros(12)
+    p[free] = x
+    e = acc_norm_residual(p, f, G) / 2e-3
+    a = np.abs(e)
+    cost = float(np.sum(np.where(a <= 2.0, e * e, 4.0 * a - 4.0)))
+    jw = acc_norm_jacobian(p, f, G)[:, free] / 2e-3
+    return cost, jw.T @ (2.0 * np.clip(e, -2.0, 2.0))
+
+
+def test_huber_bound_far_inside_the_truth_converges_to_the_constrained_optimum() -> None:
+    """Truth dS_x = 0.01, bound 0.005: the bound leaves the x poses 10-35 standard errors off,
+    beyond the Huber threshold, and the cost is curved in those directions only by the
+    residuals' second derivatives. The fit must still reach the bounded minimiser in a few
+    steps, not drop the x poses as gross outliers, and match a general-purpose minimiser."""
+    from scipy.optimize import minimize
+
+    f = _data(4)
+    bounds = {**DEFAULT_ACC_BOUNDS, "dS_x": (-0.15, 0.005)}
+    fit = fit_acc_convex(f_o=f, g_local=G, sigma=2e-3, bounds=bounds, fixed=SNL, variant="huber")
+    assert fit.converged and fit.n_iter <= 10
+    assert [(a.parameter, a.bound) for a in fit.active] == [("dS_x", "upper")]
+    free = np.arange(9)
+    lo = np.array([bounds[n][0] for n in ACC_PARAMS[:9]])
+    hi = np.array([bounds[n][1] for n in ACC_PARAMS[:9]])
+    cost, grad = _huber_cost(fit.params[free], f, free)
+    # first-order conditions: no gradient in the free parameters (per standard-error step),
+    # the cost falls beyond the upper bound of dS_x
+    unit = np.linalg.norm(acc_norm_jacobian(fit.params, f, G)[:, free] / 2e-3, axis=0)
+    np.testing.assert_allclose(np.delete(grad / unit, DS_X), 0.0, atol=1e-6)
+    assert grad[DS_X] < 0
+    ref = minimize(
+        lambda x: _huber_cost(x, f, free),
+        np.zeros(9),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=list(zip(lo, hi, strict=True)),
+        options={"maxiter": 20000, "ftol": 1e-16, "gtol": 1e-12},
+    )
+    assert cost <= ref.fun * (1 + 1e-12)
+    np.testing.assert_allclose(fit.params[free] * unit, ref.x * unit, atol=1e-3)
+    # the rows the bound holds off are down-weighted, not rejected: all 18 rows still count
+    assert cost == pytest.approx(fit.cost, rel=1e-12)
+
+
+def test_null_step_certificate_agrees_with_the_convex_solve() -> None:
+    """The closed-form test that the convex step would not move (used to skip the step of a
+    pass that only finds the gross rows) is exact: it holds at the solved minimiser of random
+    bounded Huber step problems, fails a hundredth of a standard error away, and wherever it
+    holds the solved step is within the tolerance of zero."""
+    import cvxpy as cp
+
+    from strapcal.fit.convex import _huber_step_is_null
+
+    def solve(a: np.ndarray, e: np.ndarray, lo: np.ndarray) -> np.ndarray:
+        d = cp.Variable(a.shape[1])
+        on = np.isfinite(lo)
+        cons = [d[np.flatnonzero(on)] >= lo[on]] if on.any() else []
+        prob = cp.Problem(cp.Minimize(cp.sum(cp.huber(e + a @ d, 2.0))), cons)
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+        out = np.asarray(d.value, dtype=float)
+        snap = on & (np.abs(out - lo) < 1e-8)
+        out[snap] = lo[snap]  # exactly on the bound, as the fit clips it
+        return out
+
+    rng = np.random.default_rng(5)
+    held = 0
+    for trial in range(30):
+        a = rng.normal(size=(18, 5))
+        a /= np.linalg.norm(a, axis=0)
+        e = rng.normal(size=18) * 1.5
+        e[trial % 18] += 30.0  # a gross row
+        lo = np.where(rng.random(5) < 0.4, -0.05, -np.inf)
+        hi = np.full(5, np.inf)
+        d0 = solve(a, e, lo)
+        held += int(np.any(d0 == lo))
+        z, lo_z = e + a @ d0, lo - d0  # the problem seen from its minimiser
+        assert _huber_step_is_null(a, z, 2.0, lo=lo_z, hi=hi, tol=1e-6)
+        assert np.max(np.abs(solve(a, z, lo_z))) < 1e-6
+        v = 0.01 * rng.normal(size=5)
+        v[lo_z == 0] = -np.abs(v[lo_z == 0])  # a feasible point, v off the minimiser
+        moved = z - a @ v
+        assert not _huber_step_is_null(a, moved, 2.0, lo=lo_z + v, hi=hi, tol=1e-6)
+        assert not _huber_step_is_null(a, e, 2.0, lo=lo, hi=hi, tol=1e-6)
+    assert held >= 3  # some minimisers sit on a bound (multipliers checked)

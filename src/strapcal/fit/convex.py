@@ -20,7 +20,11 @@ Huber loss, an active set on the signs of the L1 terms; bounds by an active set 
 parameters). That start is the answer when no bound is active and in the usual bound-active
 cases, so one convex step verifies it; otherwise the convex steps go on from there. A step that
 lands within the step tolerance, well inside the trust region, ends the pass even when the cost
-differs by rounding only.
+differs by rounding only. With the Huber loss, once a Gauss-Newton step proves poor the steps
+add the curvature the Gauss-Newton model leaves out (the residuals' second derivatives weighted
+by the Huber derivative, positive semidefinite part): where many rows are beyond the threshold
+(e.g. a bound far inside the truth) that model is flat in some directions and would crawl.
+Rows beyond ``reject_sigma`` are dropped only if they are beyond it without the bounds too.
 
 The problems are DPP-parametrised (``J``, ``r``, bounds, trust radius and L1 weights are
 ``cp.Parameter``), compiled once per process and structure key ``(n_rows, n_free, variant,
@@ -238,6 +242,7 @@ class _Compiled:
     hi: Any | None
     pa: Any | None
     lam: Any | None
+    curv: Any | None = None  # factor L of the curvature term |L d|^2 (second-order model)
 
 
 _CACHE: dict[tuple[Any, ...], _Compiled] = {}
@@ -256,8 +261,9 @@ def _compiled(
     lo_idx: tuple[int, ...],
     hi_idx: tuple[int, ...],
     l1_idx: tuple[int, ...],
+    curvature: bool = False,
 ) -> _Compiled:
-    key = (n, k, loss, float(delta), lo_idx, hi_idx, l1_idx)
+    key = (n, k, loss, float(delta), lo_idx, hi_idx, l1_idx, curvature)
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
@@ -283,6 +289,10 @@ def _compiled(
         t = cp.Variable(len(l1_idx))
         cons += [t >= pa + d[list(l1_idx)], t >= -(pa + d[list(l1_idx)])]
         obj = obj + lam @ t
+    curv = None
+    if curvature:
+        curv = cp.Parameter((k, k))
+        obj = obj + cp.sum_squares(curv @ d)
     problem = cp.Problem(cp.Minimize(obj), cons)
     if not problem.is_dpp():  # pragma: no cover - guards the formulation itself
         raise RuntimeError("convex step problem is not DPP")
@@ -293,7 +303,7 @@ def _compiled(
         prm.value = np.ones(prm.shape)
     if lo is not None:
         lo.value = -np.ones(lo.shape)
-    out = _Compiled(problem, d, jac, res, tr, lo, hi, pa, lam)
+    out = _Compiled(problem, d, jac, res, tr, lo, hi, pa, lam, curv)
     _solve(out)
     _CACHE[key] = out
     return out
@@ -531,6 +541,98 @@ def _newton_start(
     return q
 
 
+def _curvature_factor(
+    jacobian: Callable[[Array], Array],
+    p: Array,
+    e: Array,
+    *,
+    w: Array,
+    cols: NDArray[np.int_],
+    scale: Array,
+    delta: float,
+    step: float = 1e-6,
+) -> Array:
+    """Factor ``L`` with ``|L d|^2 = d' H d / 2``, ``H`` the part of the Hessian of the Huber
+    cost that its Gauss-Newton model leaves out, ``sum_i psi(e_i) d^2 e_i/dp^2`` (``psi`` the
+    Huber derivative at the whitened residual ``e``), in the scaled parameters and clipped to
+    its positive semidefinite part so that the step problem stays convex.
+
+    ``H`` is the derivative of ``J(p)' psi`` with ``psi`` held, by forward differences of the
+    analytic Jacobian (``step`` in scaled units, about standard errors). Its gradient at
+    ``d = 0`` is zero, so the model keeps the cost's first-order conditions.
+    """
+    psi = 2.0 * np.clip(e, -delta, delta)
+    k = len(cols)
+
+    def grad(q: Array) -> Array:
+        return np.asarray((jacobian(q)[:, cols] * w[:, None]).T @ psi / scale, dtype=np.float64)
+
+    g0 = grad(p)
+    h = np.empty((k, k))
+    for i, j in enumerate(cols):
+        q = p.copy()
+        q[j] += step / scale[i]
+        h[:, i] = (grad(q) - g0) / step
+    lam, vec = np.linalg.eigh(0.5 * (h + h.T))
+    return np.asarray(np.sqrt(0.5 * np.maximum(lam, 0.0))[:, None] * vec.T, dtype=np.float64)
+
+
+def _huber_step_is_null(
+    a: Array, e: Array, delta: float, *, lo: Array, hi: Array, tol: float
+) -> bool:
+    """Whether the minimiser of the convex step problem ``sum huber(e + a d)`` subject to
+    ``lo <= d <= hi`` (scaled units, ``lo <= 0 <= hi``; the trust region is larger) lies
+    within ``tol`` of ``d = 0``. Exact, not a heuristic: true only when a point ``s`` with
+    ``|s| < tol`` satisfies the problem's optimality (KKT) conditions, which for a convex
+    problem make it the minimiser.
+
+    ``s`` is the Newton step of the quadratic piece of the model that holds at ``d = 0`` (rows
+    inside the threshold squared, rows beyond it linear), with the parameters on a bound that
+    the gradient pushes outwards held there. It satisfies the conditions when that piece still
+    holds at ``s`` (no row crosses the threshold: the model is that quadratic on a closed
+    region around the segment from 0 to ``s``, and the Huber function is continuously
+    differentiable across it), ``s`` is inside the bounds and the held parameters' gradients
+    at ``s`` still push outwards (nonnegative multipliers).
+    """
+    k = a.shape[1]
+    psi = 2.0 * np.clip(e, -delta, delta)
+    g = a.T @ psi
+    held = ((lo == 0) & (g > 0)) | ((hi == 0) & (g < 0))
+    free = ~held
+    quad = np.abs(e) <= delta
+    af = a[:, free]
+    try:
+        chol = np.linalg.cholesky(2.0 * af[quad].T @ af[quad])
+    except np.linalg.LinAlgError:
+        return False  # the quadratic piece is not strictly convex in the free parameters
+    s = np.zeros(k)
+    s[free] = -np.linalg.solve(chol.T, np.linalg.solve(chol, g[free]))
+    if not float(np.max(np.abs(s), initial=0.0)) < tol:
+        return False
+    z = e + a @ s
+    same_piece = np.where(quad, np.abs(z) <= delta, (np.abs(z) >= delta) & (z * e > 0))
+    if not np.all(same_piece) or np.any(s < lo) or np.any(s > hi):
+        return False
+    g_s = a.T @ (2.0 * np.clip(z, -delta, delta))
+    return bool(np.all(np.where(lo == 0, g_s, -g_s)[held] >= 0.0))
+
+
+def _on_bound(p: Array, cols: NDArray[np.int_], lo: Array, hi: Array) -> NDArray[np.int_]:
+    """Per parameter: -1 on its lower bound, +1 on its upper bound, 0 otherwise (or not in
+    ``cols``); on means within a ten-millionth of the box width (1e-7 without a finite width).
+    """
+    side = np.zeros(len(p), dtype=int)
+    for jj in cols:
+        j = int(jj)
+        span = max(hi[j] - lo[j], 1e-300) if math.isfinite(hi[j] - lo[j]) else 1.0
+        eps = 1e-7 * span
+        if math.isfinite(lo[j]) and p[j] <= lo[j] + eps:
+            side[j] = -1
+        elif math.isfinite(hi[j]) and p[j] >= hi[j] - eps:
+            side[j] = 1
+    return side
+
+
 def _last_value(fn: Callable[[Array], Array]) -> Callable[[Array], Array]:
     """``fn`` remembering its last argument and result: the fit evaluates the residual and the
     Jacobian repeatedly at an unchanged point (start, convex step, polish, standard errors)."""
@@ -596,6 +698,7 @@ def solve_scp(
         ``params, se, observable, converged, n_iter, cost, active, outliers, rank, condition,
         messages`` (assembled into :class:`ConvexFit` by the public wrappers).
     """
+    raw_jacobian = jacobian
     residual, jacobian = _last_value(residual), _last_value(jacobian)
     p = np.array(p0, dtype=np.float64)
     k_all = len(names)
@@ -667,6 +770,36 @@ def solve_scp(
     comp = _compiled(n, k, loss, huber_delta, tuple(lo_sel), tuple(hi_sel), tuple(map(int, l1_sel)))
 
     rejected = np.zeros(n, dtype=bool)
+    gross_at: list[tuple[Array, NDArray[np.bool_]]] = []
+
+    def gross_rows(q: Array, e: Array) -> NDArray[np.bool_]:
+        """Huber: rows not yet rejected whose whitened residual ``e`` at ``q`` is beyond
+        ``reject_sigma``; with a bound active at ``q``, beyond it at the fit without bounds
+        as well."""
+        if gross_at and np.array_equal(gross_at[0][0], q):
+            return gross_at[0][1]
+        gross = (np.abs(e) > reject_sigma) & ~rejected
+        if gross.any() and _on_bound(q, cols, lo_full, hi_full).any():
+            # a bound that holds a parameter away from what the data say leaves whole groups
+            # of rows far off; they are not gross outliers (a knocked pose is off whatever the
+            # parameters), and dropping them could leave the bounded parameters unobservable
+            free_fit = _newton_start(
+                q,
+                residual=residual,
+                jacobian=jacobian,
+                cols=cols,
+                w=w,
+                lo=np.full(k_all, -np.inf),
+                hi=np.full(k_all, np.inf),
+                loss=loss,
+                delta=huber_delta,
+                l1_sel=l1_sel,
+                lam_phys=lam_phys,
+            )
+            gross &= np.abs(residual(free_fit) * w) > reject_sigma
+        gross_at[:] = [(q.copy(), gross)]
+        return gross
+
     converged = False
     it = 0
     # squared loss without penalty ends with closed-form Gauss-Newton steps on the final active
@@ -695,10 +828,34 @@ def solve_scp(
         if cost_s <= cost:
             p, e_p, cost = start, e_s, cost_s
         tr = np.full(k, 1e4)
-        for it in range(1, max_iter + 1):  # noqa: B007 (it is reported after the loop)
+        step_comp = comp  # Gauss-Newton model; the second-order one once that proves poor
+        n_steps = max_iter
+        if loss == "huber" and math.isfinite(reject_sigma) and gross_rows(p, e_p).any():
+            # This pass only decides which rows are gross outliers: the pass after dropping
+            # them gives the answer (and is verified by its own convex step). When the start
+            # is provably the minimiser of the convex step problem within the step tolerance,
+            # that step would end the pass where it starts, so it is not taken.
             jw = jacobian(p)[:, cols] * w[:, None]
             scale = np.linalg.norm(jw, axis=0)
             scale[scale == 0] = 1.0
+            if _huber_step_is_null(
+                jw / scale,
+                e_p,
+                huber_delta,
+                lo=(lo_full[cols] - p[cols]) * scale,
+                hi=(hi_full[cols] - p[cols]) * scale,
+                tol=step_tol,
+            ):
+                n_steps, it, converged = 0, 0, True
+        for it in range(1, n_steps + 1):  # noqa: B007 (it is reported after the loop)
+            jw = jacobian(p)[:, cols] * w[:, None]
+            scale = np.linalg.norm(jw, axis=0)
+            scale[scale == 0] = 1.0
+            if step_comp.curv is not None:
+                step_comp.curv.value = _curvature_factor(
+                    raw_jacobian, p, e_p, w=w, cols=cols, scale=scale, delta=huber_delta
+                )
+            comp = step_comp
             comp.J.value = jw / scale
             comp.r.value = e_p
             comp.tr.value = tr
@@ -746,35 +903,56 @@ def solve_scp(
                 if small:
                     converged = True
                     break
+                poor = rho < 0.25
             else:
                 tr = np.minimum(tr, np.abs(ds) + 1e-12) * 0.25
                 if np.max(tr) < 1e-10:
                     converged = bool(abs(actual) <= 1e-9 * max(cost, 1.0))
                     break
+                poor = True
+            if (
+                poor
+                and loss == "huber"
+                and step_comp.curv is None
+                and predicted > 1e-9 * max(cost, 1.0)  # a real step, not rounding
+            ):
+                # The Huber model is piecewise linear in the rows beyond the threshold: where
+                # those rows alone determine a direction (a bound forcing many rows out), it
+                # is flat there, its steps run to the trust region and the true cost, curved
+                # only by the residuals' own second derivatives, barely falls. Add that
+                # curvature (a sequential quadratic step) for the rest of the pass, with the
+                # trust region the poor model shrank set back.
+                tr = np.full(k, 1e4)
+                step_comp = _compiled(
+                    n,
+                    k,
+                    loss,
+                    huber_delta,
+                    tuple(lo_sel),
+                    tuple(hi_sel),
+                    tuple(map(int, l1_sel)),
+                    curvature=True,
+                )
 
         if loss != "huber" or not math.isfinite(reject_sigma):
             break
-        gross = (np.abs(e_p) > reject_sigma) & ~rejected
+        gross = gross_rows(p, e_p)
         if not gross.any():
             break
         rejected |= gross
+        gross_at.clear()
         w[gross] = 0.0
         converged = False
     # active bounds
     active: list[ActiveConstraint] = []
-    on_bound = np.zeros(k_all, dtype=bool)
-    for jj in cols:
+    side = _on_bound(p, cols, lo_full, hi_full)
+    on_bound = side != 0
+    for jj in np.flatnonzero(on_bound):
         j = int(jj)
-        span = (
-            max(hi_full[j] - lo_full[j], 1e-300) if math.isfinite(hi_full[j] - lo_full[j]) else 1.0
+        kind: Literal["lower", "upper"] = "lower" if side[j] < 0 else "upper"
+        active.append(
+            ActiveConstraint(names[j], kind, float((lo_full if side[j] < 0 else hi_full)[j]))
         )
-        eps = 1e-7 * span
-        if math.isfinite(lo_full[j]) and p[j] <= lo_full[j] + eps:
-            active.append(ActiveConstraint(names[j], "lower", float(lo_full[j])))
-            on_bound[j] = True
-        elif math.isfinite(hi_full[j]) and p[j] >= hi_full[j] - eps:
-            active.append(ActiveConstraint(names[j], "upper", float(hi_full[j])))
-            on_bound[j] = True
 
     # zeroed L1 angles are held as well
     zero_l1 = np.zeros(k_all, dtype=bool)
