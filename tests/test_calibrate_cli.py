@@ -246,6 +246,33 @@ def test_handheld_counts_match_simulator_truth(handheld_counts):
     np.testing.assert_allclose(norms, G0, atol=0.01)
 
 
+def test_handheld_one_shot_process_loads_nothing_it_does_not_use(handheld_counts):
+    """The one-shot command on a hand-held recording loads neither cvxpy, pyarrow nor the
+    pipeline's stages (each costs a good part of its start-up), and gives the in-process result."""
+    import subprocess
+    import sys
+
+    path, _, sensor_model = handheld_counts
+    args = ["calibrate", str(path), "--protocol", "handheld", "--sensor-preset", sensor_model]
+    code = (
+        "import json, sys\n"
+        "from strapcal.cli import main\n"
+        f"sys.argv = ['strapcal', *{[*args, '--json']!r}]\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "heavy = ('strapcal.stages', 'strapcal.pipeline', 'cvxpy', 'pyarrow')\n"
+        "print(json.dumps([m for m in heavy if m in sys.modules]), file=sys.stderr)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stderr.strip().splitlines()[-1]) == []
+    got = json.loads(out.stdout)["coefficients"]
+    ref = json.loads(_run(*args[1:], "--json").stdout)["coefficients"]
+    assert [(c["sensor"], c["parameter"]) for c in got] == [
+        (c["sensor"], c["parameter"]) for c in ref
+    ]
+    for a, b in zip(got, ref, strict=True):
+        assert a["value"] == pytest.approx(b["value"], rel=1e-9, abs=1e-15), (a, b)
+
+
 def test_handheld_errors_are_one_line(handheld_counts, tmp_path):
     path, _, sensor_model = handheld_counts
     # the first six poses only: too few for the gyro fit

@@ -141,3 +141,31 @@ def test_stage_on_simulated_session_matches_simulator_truth() -> None:
     assert gyr.height == 12
     z = ((gyr["value"] - gyr["truth"]).abs() / gyr["se"]).to_numpy()
     assert np.all(z < 5), dict(zip(gyr["parameter"], z, strict=True))
+
+
+def _pose_means(seed: int, n_poses: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Static means and their standard errors of a short simulated hand-held session."""
+    t, f, _, st = simulate_handheld(
+        seed=seed, n_poses=n_poses, t_static=2.0, t_move=1.0, p_acc=P_ACC, q_gyr=Q_GYR
+    )
+    means = np.array([f[a:b].mean(axis=0) for a, b in st])
+    se = np.array([f[a:b].std(axis=0, ddof=1) / math.sqrt(b - a) for a, b in st])
+    return means, se
+
+
+def test_stated_uncertainty_matches_the_scatter_over_noise_draws() -> None:
+    """Over repeated simulations (random poses and noise), the errors of every estimated parameter
+    (both triads) have the spread the fit states: mean z^2 near 1, no parameter far off."""
+    z2 = []
+    for s in range(16):
+        t, f, w, st = simulate_handheld(
+            seed=(5, s), n_poses=14, t_static=1.5, t_move=2.0, p_acc=P_ACC, q_gyr=Q_GYR
+        )
+        fit = fit_handheld(t=t, f_o=f, w_o=w, static=st, g_local=9.81, acc_fixed=SNL)
+        assert fit.converged and fit.rank == 9
+        est = np.r_[[fit.acc.params[n] for n in fit.acc.names[:9]], fit.gyr_vector]
+        se = np.r_[[fit.acc.se[n] for n in fit.acc.names[:9]], list(fit.gyr_se.values())]
+        z2.append(((est - np.r_[P_ACC[:9], Q_GYR]) / se.astype(float)) ** 2)
+    z2 = np.array(z2)
+    assert 0.7 < z2.mean() < 1.35, z2.mean()
+    assert np.all(z2.mean(axis=0) < 2.5), z2.mean(axis=0)

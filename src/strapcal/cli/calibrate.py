@@ -14,13 +14,17 @@ three known-angle turns, :func:`strapcal.fit.ferraris.fit_ferraris`) or a ``hand
 ``ferraris`` / ``handheld`` for both triads.
 
 The module imports only the standard library and typer at start-up; numpy, polars and the fits
-load inside the command, and scipy only where a solver needs it.
+load inside the command, and scipy only where a solver needs it (the hand-held path needs none).
+The command pins the BLAS thread pools to one thread before numpy loads (its matrices are small;
+see :data:`_BLAS_THREAD_ENV`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -210,9 +214,16 @@ def _detect(
 
 
 def _usable(seg: Any, kind: str) -> Any:
-    from strapcal.stages._common import usable_segments
+    """Accepted, unsaturated segments of ``kind`` in time order: the selection the pipeline's
+    stages make (``strapcal.stages._common.usable_segments``), here without importing every
+    stage."""
+    import polars as pl
 
-    return usable_segments(seg, kind)
+    return seg.filter(
+        (pl.col("kind") == kind)
+        & pl.col("rejected").is_null()
+        & ~pl.col("saturated").fill_null(False)
+    ).sort("t_start")
 
 
 def _why_none(seg: Any, kind: str, path: Path) -> str:
@@ -690,6 +701,21 @@ def _print_rich(doc: dict[str, Any], method: str) -> None:
     console.print(f"{len(doc['segments'])} segments, {n_ok} accepted")
 
 
+#: Thread pools of the linear-algebra libraries for this command: its matrices are at most a few
+#: hundred rows, where a BLAS thread pool only costs (measured: 0.2 s of CPU and up to 0.3 s of
+#: wall on the hand-held benchmark recording on 2 busy cores). A user's own settings win.
+_BLAS_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _pin_blas_threads() -> None:
+    """Apply :data:`_BLAS_THREAD_ENV` before numpy loads (no effect once it has: the pools are
+    sized when the library loads, e.g. in an interpreter that already uses numpy)."""
+    if "numpy" in sys.modules:
+        return
+    for name, value in _BLAS_THREAD_ENV.items():
+        os.environ.setdefault(name, value)
+
+
 def register(app: typer.Typer) -> None:
     """Add ``strapcal calibrate``."""
 
@@ -750,6 +776,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Calibrate the accelerometer (and gyro) triad of one recording; no project needed."""
         from strapcal.errors import StrapcalError
+
+        _pin_blas_threads()
 
         try:
             doc, shown = _calibrate(

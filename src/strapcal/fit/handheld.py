@@ -1,8 +1,8 @@
 """Hand-held calibration without a rate table (after Tedaldi, Pretto, Menegatti, ICRA 2014).
 
-1. Accelerometer: the norm fit of Eq. (14) on the N static poses
+1. Accelerometer start: the norm fit of Eq. (14) on the N static poses
    (:func:`strapcal.fit.triad.fit_acc_triad`, method ``triad_lm``).
-2. Gyro bias: ``b_g = -mean(w_o)`` over all static samples (Eq. 15 reads zero at rest; the
+2. Gyro bias start: ``b_g = -mean(w_o)`` over all static samples (Eq. 15 reads zero at rest; the
    earth rate, 0.004 deg/s, is below the noise of these sensors and ignored).
 3. Gyro misalignment and scale: with ``T = M_g diag(1/(1+dS_g))`` (9 unknowns, Eq. 15) the
    calibrated rate ``w^p = T (w_o + b_g)`` is integrated over each motion between consecutive
@@ -19,23 +19,31 @@
        dphi_k = sum_i dt_i C_i^T dT w_i,        dr_k = -[R_k^T u_k]x dphi_k
 
    The residuals are taken in the tangent plane of ``u_{k+1}`` (2 rows per motion; the radial
-   part is second order) and weighted by their full covariance: the accelerometer noise of the
-   static means, including the cross-covariance of consecutive motions that share a pose, and
-   the integrated gyro sample noise. Gauss-Newton with Levenberg damping solves for ``T``. The
-   stated covariance of ``T`` adds, to first order, the accelerometer calibration's covariance
-   and the static bias's (a bias error integrates over every motion). The gyro misalignment is expressed in the platform frame
-   of the accelerometer (Eq. 6), so all 6 angles of Eq. (7) are observable from the vector
-   information of gravity, given rotations about enough different axes.
+   part is second order).
+4. Joint refinement: Gauss-Newton (Levenberg-damped) over all the unknowns at once -- the free
+   accelerometer parameters, ``T`` and ``b_g`` -- on all the residuals: the pose norms
+   ``|F^p_k| - g``, the static gyro mean ``b_g + mean(w_o)`` and the directions ``r_k``, weighted
+   by their full first-order covariance: the noise of the pose means (sample variances; a mean
+   enters its norm and the directions of both motions that share the pose), of the static gyro
+   mean, and of each motion's gyro samples integrated through ``dr_k/dw_i = -[v]x C_i^T T dt_i``.
+   The directions also carry information on the accelerometer and, through the integrated bias,
+   on ``b_g``: estimating the three steps separately loses it (RMSE about 1.2 times the
+   Cramer-Rao bound on ``b_g`` and on several accelerometer parameters in the benchmark), the
+   joint fit attains the bound. Its covariance (scaled up by the reduced chi-square when the
+   misfit rule of :mod:`strapcal.fit.uncertainty` applies) is the stated uncertainty of both
+   triads. The gyro misalignment is expressed in the platform frame of the accelerometer
+   (Eq. 6), so all 6 angles of Eq. (7) are observable from the vector information of gravity,
+   given rotations about enough different axes.
 
-Motions that contain saturated gyro samples are dropped and reported. Observability is the
-rank and conditioning of the whitened Jacobian; undetermined parameters are null.
+Motions that contain saturated gyro samples are dropped and reported. Observability of ``T`` is
+the rank and conditioning of the whitened direction Jacobian; undetermined parameters are null.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -43,13 +51,19 @@ import polars as pl
 from numpy.typing import ArrayLike, NDArray
 
 from strapcal.errors import FitError
+from strapcal.fit import residuals as res
 from strapcal.fit.ferraris import affine_to_gyr_params
-from strapcal.fit.residuals import acc_forward_jacobian
 from strapcal.fit.triad import TriadFit, fit_acc_triad
-from strapcal.models import GYR_PARAMS, GYR_UOM, acc_forward
+from strapcal.fit.uncertainty import chi2_scale, norm_sigma
+from strapcal.models import GYR_PARAMS, GYR_UOM, acc_forward, acc_matrix
 from strapcal.schemas import COEFFICIENTS
 
-__all__ = ["HandheldFit", "fit_handheld", "integrate_motions", "quat_mul"]
+__all__ = [
+    "HandheldFit",
+    "fit_handheld",
+    "integrate_motions",
+    "quat_mul",
+]
 
 Array = NDArray[np.float64]
 _D2R = math.pi / 180.0
@@ -122,6 +136,27 @@ def integrate_motions(rates_rad: Array, dt: Array) -> tuple[Array, Array]:
     return total, suffix
 
 
+def _lower_inv(low: Array) -> Array:
+    """Inverse of a lower-triangular matrix by forward substitution.
+
+    Small dense products here are kept out of BLAS/LAPACK on purpose: with its default thread pool
+    in a busy process, OpenBLAS spends tens of ms per ~100 x 100 call waiting for its threads
+    (measured: ``np.linalg.inv`` of the 112 x 112 factor 74 ms instead of 0.3 ms at load 5 on 2
+    cores, the whole fit 0.47 s instead of 0.10 s).
+    """
+    n = low.shape[0]
+    inv = np.zeros_like(low)
+    for i in range(n):  # rows of the factor (residuals), not samples
+        inv[i, :i] = -np.einsum("j,jk->k", low[i, :i], inv[:i, :i]) / low[i, i]
+        inv[i, i] = 1.0 / low[i, i]
+    return inv
+
+
+def _mat(a: Array, b: Array) -> Array:
+    """``a @ b`` without BLAS (see :func:`_lower_inv`)."""
+    return np.asarray(np.einsum("ij,j...->i...", a, b), dtype=np.float64)
+
+
 def _skew(v: Array) -> Array:
     z = np.zeros(v.shape[:-1])
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
@@ -130,11 +165,49 @@ def _skew(v: Array) -> Array:
     )
 
 
+def _joint_acc(
+    acc: TriadFit,
+    m: dict[str, Array],
+    ia: list[int],
+    cov: Array,
+    means: Array,
+    sig_n: Array,
+    g_local: float,
+) -> TriadFit:
+    """The norm fit ``acc`` updated to the joint solution: values, covariance and norm residuals
+    (its observability analysis and start are the norm fit's)."""
+    vec = m["vec"]
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    params = dict(acc.params)
+    ses = dict(acc.se)
+    for j, i in enumerate(ia):
+        params[acc.names[i]] = float(vec[i])
+        ses[acc.names[i]] = float(se[j])
+    r_after = res.acc_norm_residual(vec, means, g_local)
+    chi2_r, _, _ = chi2_scale(r_after / sig_n, len(ia))
+    return replace(
+        acc,
+        params=params,
+        se=ses,
+        cov=cov,
+        vector=vec,
+        residuals_after=np.asarray(r_after, dtype=np.float64),
+        residual_rms_after=float(np.sqrt(np.mean(r_after**2))),
+        chi2_reduced=chi2_r,
+        notes=(
+            *acc.notes,
+            "estimated jointly with the gyro: the norms and the gravity directions of the "
+            "motions between poses",
+        ),
+    )
+
+
 @dataclass(frozen=True)
 class HandheldFit:
     """Hand-held calibration result.
 
-    ``acc`` is the accelerometer triad fit; the gyro parameters follow
+    ``acc`` is the accelerometer triad fit (the norm fit's observability analysis, with the values
+    and covariance of the joint fit); the gyro parameters follow
     :data:`strapcal.models.GYR_PARAMS` with ``None`` where unobservable. ``dropped`` lists the
     motions (by index of the pose they start from) excluded, with the reason.
     """
@@ -240,9 +313,7 @@ def fit_handheld(
     sig_a = np.sqrt(var / cnt)
     acc = fit_acc_triad(means, sigma=np.maximum(sig_a, 1e-12), g_local=g_local, fixed=acc_fixed)
     f_p = acc_forward(acc.vector, means)
-    gnorm = np.linalg.norm(f_p, axis=1)
-    u = f_p / gnorm[:, None]
-    sig_u = np.sqrt(np.mean(sig_a**2, axis=1)) / gnorm  # tangential std of each direction
+    u = f_p / np.linalg.norm(f_p, axis=1)[:, None]
 
     # 2. gyro bias from all static samples
     in_static = np.zeros(n, dtype=bool)
@@ -275,8 +346,7 @@ def fit_handheld(
     # sample i covers [t_i, t_{i+1}); the last one of a motion ends at the next pose's start
     t_next = np.append(tt[1:], tt[-1])
     dt = np.where(valid, t_next[idx] - tt[idx], 0.0)
-    omega = np.where(valid[..., None], (wg[idx] + b_g) * _D2R, 0.0)  # w_o + b_g, rad/s
-    u0, u1 = u[keep_a], u[keep_a + 1]
+    u1 = u[keep_a + 1]
     kk = len(keep)
     # tangent basis of u_{k+1}: the residual's radial part is second order and is dropped
     ref_axis = np.eye(3)[np.argmin(np.abs(u1), axis=1)]
@@ -284,137 +354,183 @@ def fit_handheld(
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     tan = np.stack([e1, np.cross(u1, e1)], axis=2)  # (kk, 3, 2)
 
-    # residual covariance (tangent): acc directions of both poses + integrated gyro noise
-    var_w = float(np.mean(sd_g**2)) * _D2R**2
-    gyro_var = var_w * np.sum(dt**2, axis=1)
+    # 4. joint Gauss-Newton over theta = (free accelerometer parameters, vec(T), b_g) on all the
+    # residuals: pose norms, the static gyro mean and the gravity directions
+    ia = [acc.names.index(c) for c in acc.cov_names]
+    na = len(ia)
+    nt = na + 12
+    n_pose = iv.shape[0]
+    cols_t = slice(na, na + 9)
+    cols_b = slice(na + 9, na + 12)
+    rows_d = slice(n_pose + 3, n_pose + 3 + 2 * kk)
+    sig_n = norm_sigma(means, np.maximum(sig_a, 1e-12))
+    var_m = np.maximum(sig_a, 1e-12) ** 2  # (k, 3) variances of the pose means
+    var_g = sd_g**2 * _D2R**2  # per-axis gyro sample variance, rad^2/s^2
+    wo_motion = np.where(valid[..., None], wg[idx], 0.0)
 
-    def model(tm: Array) -> tuple[Array, Array, Array]:
-        rates = omega @ tm.T
-        total, suffix = integrate_motions(rates, dt)
-        v = np.einsum("kji,kj->ki", total, u0)  # R_k^T u_k
-        r = u1 - v
+    def model(pa: Array, tm: Array, bg: Array) -> dict[str, Array]:
+        """Residuals and Jacobian at ``theta``; ``r`` (3 per motion) before projection."""
+        vec = acc.vector.copy()
+        vec[ia] = pa
+        fp = acc_forward(vec, means)
+        nrm = np.linalg.norm(fp, axis=1)
+        uu = fp / nrm[:, None]
+        omega = np.where(valid[..., None], (wo_motion + bg) * _D2R, 0.0)  # rad/s
+        total, suffix = integrate_motions(omega @ tm.T, dt)
+        v = np.einsum("kji,kj->ki", total, uu[keep_a])  # R_k^T u_k
+        r = uu[keep_a + 1] - v
         cmat = _quat_to_mat(suffix)  # C_i
-        g = np.einsum("klca,klb,kl->kacb", cmat, omega, dt).reshape(kk, 3, 9)
-        jac = -np.einsum("kab,kbj->kaj", _skew(v), g)  # dr/dvec(T), row-major T[c, b]
-        return r, jac, v
-
-    def weights(v: Array, total: Array) -> Array:
-        """``W`` with ``W^T W = Sigma^-1`` for all residuals stacked (3 rows per motion).
-
-        ``Sigma``: tangent noise of both poses' directions and the integrated gyro noise per
-        motion, plus the cross-covariance of consecutive motions that share a pose
-        (``r_k`` has ``+n_{k+1}``, ``r_{k+1}`` has ``-R_{k+1}^T n_{k+1}``).
-        """
-        eye = np.eye(3)
-        p1 = eye - np.einsum("ki,kj->kij", u1, u1)
-        p0 = eye - np.einsum("ki,kj->kij", v, v)
-        blocks = (
-            (sig_u[keep_a + 1] ** 2)[:, None, None] * p1
-            + (sig_u[keep_a] ** 2)[:, None, None] * p0
-            + gyro_var[:, None, None] * p0
+        sk = _skew(v)
+        c_flat = cmat.reshape(kk, -1, 9).transpose(0, 2, 1)  # (k, 9 = [c, a], L)
+        # dphi_k/dT[c, b] = sum_i dt_i C_i^T[:, c] w_i[b]  (as batched products, not einsum)
+        g_t = (c_flat @ (omega * dt[..., None])).reshape(kk, 3, 3, 3).transpose(0, 2, 1, 3)
+        j_t = -sk @ g_t.reshape(kk, 3, 9)
+        ct_dt = (c_flat @ dt[..., None]).reshape(kk, 3, 3).transpose(0, 2, 1)  # sum dt_i C_i^T
+        j_b = -(sk @ (ct_dt @ tm)) * _D2R
+        jf = res.acc_forward_jacobian(vec, means)[:, :, ia]  # dF^p/dp_a (k, 3, na)
+        proj = (np.eye(3)[None] - np.einsum("ki,kj->kij", uu, uu)) / nrm[:, None, None]
+        du = np.einsum("kab,kbq->kaq", proj, jf)
+        j_a = du[keep_a + 1] - np.einsum("kba,kbq->kaq", total, du[keep_a])
+        res_all = np.concatenate(
+            [nrm - g_local, bg - b_g, np.einsum("kai,ka->ki", tan, r).reshape(-1)]
         )
-        blocks = np.einsum("kai,kab,kbj->kij", tan, blocks, tan)  # in the tangent plane of u_{k+1}
-        sigma = np.zeros((2 * kk, 2 * kk))
-        for k in range(kk):  # k motions, not samples
-            sigma[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = blocks[k]
-            if k + 1 < kk and keep_a[k + 1] == keep_a[k] + 1:
-                cross = -(sig_u[keep_a[k] + 1] ** 2) * p1[k] @ total[k + 1]
-                cross = tan[k].T @ cross @ tan[k + 1]
-                sigma[2 * k : 2 * k + 2, 2 * k + 2 : 2 * k + 4] = cross
-                sigma[2 * k + 2 : 2 * k + 4, 2 * k : 2 * k + 2] = cross.T
-        chol = np.linalg.cholesky(sigma)
-        return np.asarray(np.linalg.inv(chol), dtype=np.float64)  # W = L^-1
+        jac = np.zeros((res_all.size, nt))
+        jac[:n_pose, :na] = np.einsum("ka,kaq->kq", uu, jf)
+        jac[n_pose : n_pose + 3, cols_b] = np.eye(3)
+        jac[rows_d, :na] = np.einsum("kai,kaq->kiq", tan, j_a).reshape(-1, na)
+        jac[rows_d, cols_t] = np.einsum("kai,kaj->kij", tan, j_t).reshape(-1, 9)
+        jac[rows_d, cols_b] = np.einsum("kai,kaj->kij", tan, j_b).reshape(-1, 3)
+        return {
+            "res": res_all, "jac": jac, "r": r, "v": v, "uu": uu, "nrm": nrm,
+            "total": total, "cmat": cmat, "tm": tm, "vec": vec,
+        }  # fmt: skip
 
+    def weights(m: dict[str, Array]) -> Array:
+        """``W = L^-1`` with ``L L^T = Sigma``, the covariance of all residuals to first order.
+
+        Noise: the pose means (their sample variances; they enter the norms and the directions of
+        both motions that share a pose), the static gyro mean, and each motion's gyro samples
+        integrated through ``dr_k/dw_i = -[v]x C_i^T T dt_i``.
+        """
+        uu, nrm, tm = m["uu"], m["nrm"], m["tm"]
+        vec = m["vec"]
+        # dF^p/dm = M_a diag((1 + 2 S_nl m) / (1 + dS)), Eq. (14)
+        dfdm_k = (
+            acc_matrix(*vec[0:3])[None]
+            * ((1.0 + 2.0 * vec[9:12] * means) / (1.0 + vec[6:9]))[:, None, :]
+        )
+        proj = (np.eye(3)[None] - np.einsum("ki,kj->kij", uu, uu)) / nrm[:, None, None]
+        du_dm = proj @ dfdm_k
+        nres = n_pose + 3 + 2 * kk
+        jm = np.zeros((nres, n_pose, 3))
+        jm[np.arange(n_pose), np.arange(n_pose)] = np.einsum("ka,kab->kb", uu, dfdm_k)
+        rd = n_pose + 3 + 2 * np.arange(kk)
+        up1 = np.einsum("kai,kab->kib", tan, du_dm[keep_a + 1])
+        up0 = -np.einsum("kai,kba,kbc->kic", tan, m["total"], du_dm[keep_a])
+        for c in range(2):
+            jm[rd + c, keep_a + 1] = up1[:, c]
+            jm[rd + c, keep_a] += up0[:, c]
+        jm2 = jm.reshape(nres, 3 * n_pose)
+        sigma = np.einsum("ij,j,kj->ik", jm2, var_m.reshape(-1), jm2)
+        sigma[n_pose : n_pose + 3, n_pose : n_pose + 3] += np.diag(se_b**2)
+        # tan^T [v]x (sum_i dt_i^2 C_i^T T D T^T C_i) [v]x^T tan, D the gyro sample variances
+        s_mat = (tm * var_g) @ tm.T
+        cm = m["cmat"]
+        acc_c = np.einsum("kl,klab->kab", dt**2, np.transpose(cm, (0, 1, 3, 2)) @ s_mat @ cm)
+        pk = np.transpose(tan, (0, 2, 1)) @ _skew(m["v"])  # (k, 2, 3)
+        blocks = pk @ acc_c @ np.transpose(pk, (0, 2, 1))
+        for k in range(kk):  # k motions, not samples
+            sigma[rd[k] : rd[k] + 2, rd[k] : rd[k] + 2] += blocks[k]
+        return _lower_inv(np.linalg.cholesky(sigma))
+
+    def solve_step(jw: Array, rw: Array, lam: float) -> tuple[Array, Array, Array, Array]:
+        """Damped step, with the columns equilibrated (units differ); and the SVD parts."""
+        scale = np.linalg.norm(jw, axis=0)
+        scale[scale == 0] = 1.0
+        u_s, sv, vt = np.linalg.svd(jw / scale, full_matrices=False)
+        keep_sv = sv > rank_tol * sv[0]
+        f = np.where(keep_sv, sv / (sv**2 + lam * sv[0] ** 2), 0.0)
+        step = -(vt.T * f) @ (u_s.T @ rw) / scale
+        return step, sv, vt, scale
+
+    pa = acc.vector[ia].copy()
     tm = np.eye(3)
-    r, jac, v = model(tm)
-    wk = weights(v, integrate_motions(omega, dt)[0])
-    lam = 1e-6
+    bg = b_g.copy()
+    cur = model(pa, tm, bg)
     converged = False
     it = 0
-
-    def whiten(r: Array, jac: Array, wk: Array) -> tuple[Array, Array]:
-        return (
-            wk @ np.einsum("kai,ka->ki", tan, r).reshape(-1),
-            wk @ np.einsum("kai,kaj->kij", tan, jac).reshape(-1, 9),
-        )
-
-    rw, jw = whiten(r, jac, wk)
-    cost = float(rw @ rw)
-    for it in range(1, max_iter + 1):  # noqa: B007 (it is reported after the loop)
-        h = jw.T @ jw
-        gr = jw.T @ rw
-        step = -np.linalg.solve(h + lam * np.diag(np.diag(h)), gr)
-        try:
-            se_now = np.sqrt(np.abs(np.diag(np.linalg.inv(h))))
-        except np.linalg.LinAlgError:
-            se_now = np.full(9, np.inf)
-        if np.max(np.abs(step) / np.maximum(se_now, 1e-300)) < 1e-3:
-            converged = True  # the next step would move nothing by more than 1e-3 standard errors
+    # two passes: weights at the start (T = I), then at the first pass's solution (the integrated
+    # gyro noise scales with T, the directions' noise with the accelerometer calibration)
+    for _pass in range(2):
+        wk = weights(cur)
+        rw = _mat(wk, cur["res"])
+        jw = _mat(wk, cur["jac"])
+        cost = float(rw @ rw)
+        lam = 1e-9
+        converged = False
+        for _ in range(max_iter):
+            it += 1
+            step, sv, vt, scale = solve_step(jw, rw, lam)
+            k_ok = sv > rank_tol * sv[0]
+            cov_now = (vt[k_ok].T / sv[k_ok] ** 2) @ vt[k_ok] / np.outer(scale, scale)
+            se_now = np.sqrt(np.abs(np.diag(cov_now)))
+            if np.max(np.abs(step) / np.maximum(se_now, 1e-300)) < 1e-3:
+                converged = True  # the next step would move nothing by more than 1e-3 s.e.
+                break
+            cand = model(pa + step[:na], tm + step[cols_t].reshape(3, 3), bg + step[cols_b])
+            rw2 = _mat(wk, cand["res"])
+            c2 = float(rw2 @ rw2)
+            if c2 <= cost * (1.0 + 1e-12):
+                pa, tm, bg = pa + step[:na], cand["tm"], bg + step[cols_b]
+                cur, rw, jw, cost = cand, rw2, _mat(wk, cand["jac"]), c2
+                lam = max(lam / 10.0, 1e-15)
+            else:
+                lam = max(lam * 10.0, 1e-9)
+                if lam > 1e8:
+                    break
+        if not converged:
             break
-        cand = tm + step.reshape(3, 3)
-        r2, jac2, v2 = model(cand)
-        rw2, jw2 = whiten(r2, jac2, wk)
-        c2 = float(rw2 @ rw2)
-        if c2 <= cost:
-            done = abs(cost - c2) <= 1e-8 * max(cost, 1e-300) or np.max(np.abs(step)) < 1e-12
-            tm, r, jac, v, rw, jw, cost = cand, r2, jac2, v2, rw2, jw2, c2
-            lam = max(lam / 10.0, 1e-12)
-            if done:
-                converged = True
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e8:
-                break
     if not converged:
         notes.append(f"gyro fit not converged after {it} iterations")
+    r = cur["r"]
 
-    # observability and covariance of vec(T)
-    u_svd, sv, vt = np.linalg.svd(jw, full_matrices=False)
-    rank = int(np.sum(sv > rank_tol * sv[0]))
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-    dof = max(2 * kk - 9, 1)  # each motion's residual has 2 tangent degrees of freedom
-    s2 = max(1.0, cost / dof)
-    pinv_w = (vt.T[:, :rank] / sv[:rank]) @ u_svd[:, :rank].T  # pseudo-inverse of jw
-    cov_t = pinv_w @ pinv_w.T * s2
-    # propagate the accelerometer calibration's covariance: the directions u_k depend on it
-    # (r_k = u_{k+1} - R_k^T u_k, du = (I - u u^T)/|F^p| dF^p/dp_a), first order
-    total, suffix = integrate_motions(omega @ tm.T, dt)
-    if acc.cov.size:
-        ia = [acc.names.index(c) for c in acc.cov_names]
-        jf = acc_forward_jacobian(acc.vector, means)[:, :, ia]  # (n, 3, q)
-        proj = (np.eye(3)[None] - np.einsum("ki,kj->kij", u, u)) / gnorm[:, None, None]
-        du = np.einsum("kab,kbq->kaq", proj, jf)
-        dr = du[keep_a + 1] - np.einsum("kba,kbq->kaq", total, du[keep_a])
-        drw = wk @ np.einsum("kai,kaq->kiq", tan, dr).reshape(-1, len(ia))
-        sens = -pinv_w @ drw  # d vec(T) / d p_a
-        cov_t = cov_t + sens @ acc.cov @ sens.T
-    # and of the static gyro bias, whose error integrates over every motion: d vec(T) / d b_g
-    g_b = np.einsum("klca,kl->kac", _quat_to_mat(suffix), dt) @ tm * _D2R
-    dr_b = -np.einsum("kab,kbj->kaj", _skew(v), g_b)
-    sens_b = -pinv_w @ (wk @ np.einsum("kai,kaq->kiq", tan, dr_b).reshape(-1, 3))
-    cov_t = cov_t + sens_b @ np.diag(se_b**2) @ sens_b.T
+    # observability of vec(T) (whitened direction columns) and the joint covariance
+    jt = jw[:, cols_t]
+    _, sv_t, vt_t = np.linalg.svd(jt, full_matrices=False)
+    rank = int(np.sum(sv_t > rank_tol * sv_t[0]))
+    cond = float(sv_t[0] / sv_t[-1]) if sv_t[-1] > 0 else math.inf
+    _, sv, vt, scale = solve_step(jw, rw, 0.0)
+    k_ok = sv > rank_tol * sv[0]
+    n_res = rw.size
+    chi2_r, factor, _ = chi2_scale(rw, int(k_ok.sum()))
+    cov = (vt[k_ok].T / sv[k_ok] ** 2) @ vt[k_ok] / np.outer(scale, scale) * factor
+    if factor > 1.0:
+        notes.append(
+            f"residual scatter {chi2_r:.3g} times the noise model's ({n_res} residuals): "
+            "standard errors scaled up by its square root"
+        )
     weak_t = np.zeros(9, dtype=bool)
     if rank < 9:
-        weak_t = np.linalg.norm(vt[rank:], axis=0) > 0.1
+        weak_t = np.linalg.norm(vt_t[rank:], axis=0) > 0.1
         notes.append(f"gyro: rank {rank} of 9; rotate about more different axes")
+    acc = _joint_acc(acc, cur, ia, cov[:na, :na], means, sig_n, g_local)
+    cov_t = cov[na:, na:]  # vec(T), b_g
 
-    q = affine_to_gyr_params(w=tm, center=-b_g, offset=np.zeros(3), scale=np.ones(3))
-    # delta method for the map vec(T) -> (phi, dS): numerical Jacobian of a closed form
-    jm = np.zeros((12, 9))
-    for j in range(9):
-        e = np.zeros(9)
+    q = affine_to_gyr_params(w=tm, center=-bg, offset=np.zeros(3), scale=np.ones(3))
+    # delta method for the map (vec(T), b_g) -> Eq. (15) parameters: numerical Jacobian
+    jm = np.zeros((12, 12))
+    for j in range(12):
+        e = np.zeros(12)
         e[j] = 1e-7
         qp = affine_to_gyr_params(
-            w=tm + e.reshape(3, 3), center=-b_g, offset=np.zeros(3), scale=np.ones(3)
+            w=tm + e[:9].reshape(3, 3), center=-(bg + e[9:]), offset=np.zeros(3), scale=np.ones(3)
         )
         jm[:, j] = (qp - q) / 1e-7
     cov_q = jm @ cov_t @ jm.T
     se_q = np.sqrt(np.maximum(np.diag(cov_q), 0.0))
-    se_q[6:9] = se_b
     obs_q = np.ones(12, dtype=bool)
     for i in (0, 1, 2, 3, 4, 5, 9, 10, 11):
-        obs_q[i] = not bool(np.any(weak_t[np.abs(jm[i]) > 1e-9]))
+        obs_q[i] = not bool(np.any(weak_t[np.abs(jm[i, :9]) > 1e-9]))
     params = {n: (float(q[i]) if obs_q[i] else None) for i, n in enumerate(GYR_PARAMS)}
     ses = {n: (float(se_q[i]) if obs_q[i] else None) for i, n in enumerate(GYR_PARAMS)}
     ang = np.degrees(np.linalg.norm(r, axis=1))
