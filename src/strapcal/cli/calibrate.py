@@ -213,19 +213,6 @@ def _detect(
     return samples, rate, proto, result.segments
 
 
-def _usable(seg: Any, kind: str) -> Any:
-    """Accepted, unsaturated segments of ``kind`` in time order: the selection the pipeline's
-    stages make (``strapcal.stages._common.usable_segments``), here without importing every
-    stage."""
-    import polars as pl
-
-    return seg.filter(
-        (pl.col("kind") == kind)
-        & pl.col("rejected").is_null()
-        & ~pl.col("saturated").fill_null(False)
-    ).sort("t_start")
-
-
 def _why_none(seg: Any, kind: str, path: Path) -> str:
     import polars as pl
 
@@ -322,9 +309,10 @@ def _calibrate_handheld(
     from strapcal.fit.handheld import fit_handheld
     from strapcal.models import GYR_PARAMS
     from strapcal.schemas import ACC, GYR
+    from strapcal.segment.select import usable_segments
 
     a_off, a_sc, w_off, w_sc = conv
-    static = _usable(seg, "static").sort("t_start")
+    static = usable_segments(seg, "static")
     if static.height == 0:
         raise FitError(_why_none(seg, "static", file))
     xa = samples.select(list(ACC)).to_numpy().astype(np.float64)
@@ -543,8 +531,9 @@ def _calibrate(
     from strapcal.fit.triad import fit_acc_triad, fit_gyr_triad, gravity_from_acc
     from strapcal.fit.uncertainty import segment_standard_errors
     from strapcal.schemas import ACC, GYR
+    from strapcal.segment.select import usable_segments
 
-    static = _usable(seg, "static")
+    static = usable_segments(seg, "static")
     if static.height == 0:
         raise FitError(_why_none(seg, "static", file))
 
@@ -573,7 +562,7 @@ def _calibrate(
             acc_u=acc_u,
             gyr_u=gyr_u,
         )[3].with_columns(pl.lit(str(gyro_file)).alias("_file"))
-    rate = _usable(gseg, "rate")
+    rate = usable_segments(gseg, "rate")
     if gyro_file is not None and rate.height == 0:
         raise FitError(_why_none(gseg, "rate", gyro_file))
     if rate.height:

@@ -20,6 +20,7 @@ from strapcal.errors import ConfigError
 from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext
 from strapcal.schemas import ACC, AXES, GYR, SEGMENTS, SESSIONS
+from strapcal.segment.select import usable_segments
 from strapcal.sensors import get_sensor_model
 
 __all__ = [
@@ -158,15 +159,6 @@ def converted_means(
     return ConvertedMeans(
         raw=raw, raw_se=raw_se, value=value, sigma=sigma, offset=offset, scale=scale, source=source
     )
-
-
-def usable_segments(seg: pl.DataFrame, kind: str) -> pl.DataFrame:
-    """Accepted, unsaturated segments of ``kind``, in time order."""
-    return seg.filter(
-        (pl.col("kind") == kind)
-        & pl.col("rejected").is_null()
-        & ~pl.col("saturated").fill_null(False)
-    ).sort("t_start")
 
 
 def mean_temp(seg: pl.DataFrame) -> float | None:

@@ -116,6 +116,7 @@ class AccConvexParams:
         "strapcal.fit.residuals",
         "strapcal.fit.triad",
         "strapcal.models",
+        "strapcal.segment.select",
         "strapcal.stages._common",
     ),
 )

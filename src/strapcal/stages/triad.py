@@ -74,6 +74,7 @@ _MODULES = (
     "strapcal.fit.uncertainty",
     "strapcal.models",
     "strapcal.sensors",
+    "strapcal.segment.select",
     "strapcal.stages._common",
 )
 
