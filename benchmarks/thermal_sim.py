@@ -33,8 +33,19 @@ quiet audit per unit and bias. The last session is then simulated again with the
 a bias jump of 3 and 5 sigma on ``b_x, b_y, b_z`` together, and of 3 sigma on ``b_x`` alone;
 reported are the detection rates per unit (with Wilson intervals) and per check.
 
-Usage: ``python benchmarks/thermal_sim.py [--quick] [--trials N] [--gyro-trials N] [--units N]``;
-writes ``benchmarks/results/thermal_sim.json``.
+Drift audit, temperature variant (:func:`drift_fleet_thermal`). Each unit (the preset's own
+temperature coefficients) is calibrated at 5, 25 and 45 C twice, then at 25 C (the latest). The
+audit's thermal check compares the latest calibration with the prediction of a temperature
+polynomial fitted to the six earlier sessions (out of sample); the history check compares it with
+the two earlier 25 C sessions; the per-unit decision combines both (8 families: 4 per check).
+Reported: the per-unit false-alarm rate of the combined decision (target <= 1 %, Wilson
+interval), the rates of each check on its own (a unit with a rejected family of that check), the
+quiet thermal z (mean, sd, median ``|z|``: standard normal when the out-of-sample model is
+right), and the detection rates of a jump of 3 and 5 sigma on ``b_x, b_y, b_z``, where sigma is
+the thermal check's own ``sqrt(se_latest^2 + se_pred^2)`` read back from the quiet audit.
+
+Usage: ``python benchmarks/thermal_sim.py [--quick] [--trials N] [--gyro-trials N] [--units N]
+[--thermal-units N]`` (``0`` skips a part); writes ``benchmarks/results/thermal_sim.json``.
 """
 
 from __future__ import annotations
@@ -344,6 +355,59 @@ def _rate(k: int, n: int) -> dict[str, Any]:
     return {"k": k, "n": n, "rate": k / n if n else float("nan"), "ci95": wilson(k, n)}
 
 
+def jumped_fleet(
+    truths: Mapping[str, UnitTruth],
+    coef: Mapping[str, pl.DataFrame],
+    sigma: pl.DataFrame,
+    moved: Sequence[str],
+    size: float,
+    *,
+    last: tuple[str, float],
+    seed: int,
+    date: str,
+) -> dict[str, pl.DataFrame]:
+    """Every unit's coefficients with its last session simulated again (same noise) after a jump
+    of ``size`` times ``sigma`` (rows ``unit, parameter, sigma``) on the biases ``moved``."""
+    sid, temp = last
+    jumped = dict(coef)
+    for u, truth in truths.items():
+        s_u = sigma.filter(pl.col("unit") == u)
+        sig_u = dict(zip(s_u["parameter"].to_list(), s_u["sigma"].to_list(), strict=True))
+        base = nominal_params(truth, temp)
+        p = np.array(truth.acc_params)
+        for name in moved:
+            i = ACC_PARAMS.index(name)
+            bumped = p.copy()
+            bumped[i] += 1.0
+            gain = (
+                nominal_params(dataclasses.replace(truth, acc_params=tuple(bumped)), temp)[i]
+                - base[i]
+            )
+            p[i] += size * float(sig_u[name]) / gain
+        t_jump = dataclasses.replace(truth, acc_params=tuple(float(v) for v in p))
+        samples, last_sess = simulate_unit(t_jump, sessions=[(sid, temp)], seed=seed, dates=[date])
+        new_last = acc_calibrations(samples, last_sess)
+        jumped[u] = pl.concat([coef[u].filter(pl.col("session") != sid), new_last]).sort("session")
+    return jumped
+
+
+def fleet_audit(
+    coefs: Mapping[str, pl.DataFrame], sessions: Mapping[str, pl.DataFrame], units: Sequence[str]
+) -> pl.DataFrame:
+    """``fleet.registry`` then ``fleet.audit`` (default params) of the units' accelerometer fits."""
+    ctx = StageContext(
+        unit=None,
+        inputs={
+            "sessions": pl.concat(list(sessions.values())),
+            "acc_coefficients": pl.concat(list(coefs.values())),
+        },
+        units=tuple(units),
+    )
+    reg = run_stage("fleet.registry", ctx)["registry"]
+    ctx = StageContext(unit=None, inputs={"registry": reg}, units=tuple(units))
+    return run_stage("fleet.audit", ctx)["audit"]
+
+
 def drift_fleet(
     *,
     n_units: int,
@@ -352,7 +416,6 @@ def drift_fleet(
     jumps: Sequence[tuple[float, Sequence[str]]] = JUMPS,
 ) -> dict[str, Any]:
     """No-drift fleet (false alarms) and the same fleet with a bias jump in the last session."""
-    reg_stage = "fleet.registry"
     units = [f"dr-{seed:04d}-{u:03d}" for u in range(n_units)]
     sids = [f"eighteen_position-s{i + 1}" for i in range(n_sessions)]
     dates = [f"2026-0{i + 1}-15" for i in range(n_sessions)]
@@ -366,17 +429,7 @@ def drift_fleet(
         coef[u], sess[u] = acc_calibrations(samples, sessions), sessions
 
     def audit(coefs: Mapping[str, pl.DataFrame]) -> pl.DataFrame:
-        ctx = StageContext(
-            unit=None,
-            inputs={
-                "sessions": pl.concat(list(sess.values())),
-                "acc_coefficients": pl.concat(list(coefs.values())),
-            },
-            units=tuple(units),
-        )
-        reg = run_stage(reg_stage, ctx)["registry"]
-        ctx = StageContext(unit=None, inputs={"registry": reg}, units=tuple(units))
-        return run_stage("fleet.audit", ctx)["audit"]
+        return fleet_audit(coefs, sess, units)
 
     quiet = audit(coef)
     hist = quiet.filter(pl.col("check") == "history")
@@ -397,32 +450,9 @@ def drift_fleet(
         ((pl.col("value") - pl.col("reference")) / pl.col("z")).alias("sigma")
     )
     for js, moved in jumps:
-        jumped = dict(coef)
-        for u in units:
-            s_u = sig.filter(pl.col("unit") == u)
-            sigma = dict(zip(s_u["parameter"].to_list(), s_u["sigma"].to_list(), strict=True))
-            truth = truths[u]
-            base = nominal_params(truth, truth.t_ref_c)
-            p = np.array(truth.acc_params)
-            for name in moved:
-                i = ACC_PARAMS.index(name)
-                bumped = p.copy()
-                bumped[i] += 1.0
-                gain = (
-                    nominal_params(
-                        dataclasses.replace(truth, acc_params=tuple(bumped)), truth.t_ref_c
-                    )[i]
-                    - base[i]
-                )
-                p[i] += js * float(sigma[name]) / gain
-            t_jump = dataclasses.replace(truth, acc_params=tuple(float(v) for v in p))
-            samples, last = simulate_unit(
-                t_jump, sessions=[(sids[-1], 25.0)], seed=seed, dates=dates[-1:]
-            )
-            new_last = acc_calibrations(samples, last)
-            jumped[u] = pl.concat([coef[u].filter(pl.col("session") != sids[-1]), new_last]).sort(
-                "session"
-            )
+        jumped = jumped_fleet(
+            truths, coef, sig, moved, js, last=(sids[-1], 25.0), seed=seed, date=dates[-1]
+        )
         res = audit(jumped)
         rows = res.filter((pl.col("check") == "history") & pl.col("parameter").is_in(list(moved)))
         shift = rows.join(
@@ -444,6 +474,112 @@ def drift_fleet(
     return result
 
 
+#: Sessions of the temperature variant of the drift fleet: 5, 25 and 45 C twice, then 25 C.
+THERMAL_FLEET_TEMPS = (5.0, 25.0, 45.0, 5.0, 25.0, 45.0, 25.0)
+
+
+def _units_with(audit: pl.DataFrame, check: str) -> int:
+    """Units with a rejected family of ``check`` (Holm-adjusted p <= alpha)."""
+    rej = audit.filter(
+        (pl.col("check") == check)
+        & pl.col("family").is_not_null()
+        & (pl.col("family_p_holm") <= pl.col("alpha"))
+    )
+    return int(rej["unit"].n_unique())
+
+
+def drift_fleet_thermal(
+    *,
+    n_units: int,
+    seed: int,
+    temps: Sequence[float] = THERMAL_FLEET_TEMPS,
+    jumps: Sequence[tuple[float, Sequence[str]]] = ((3.0, BIASES), (5.0, BIASES)),
+) -> dict[str, Any]:
+    """Drift fleet whose units were calibrated at several temperatures before the latest session.
+
+    Each unit (``paper`` preset, the preset's own temperature coefficients) is calibrated at
+    ``temps`` in date order; the latest session is the last entry. The audit's thermal check
+    compares it with the temperature model of the earlier sessions; at 25 C the history check
+    also compares it with the earlier 25 C sessions. Sigma is the thermal check's own standard
+    deviation ``sqrt(se_latest^2 + se_pred^2)``, read back per unit and bias from the quiet audit.
+    Reported: per-unit false alarms and detections of the combined decision (``unit_drift``), of
+    the thermal check (a rejected thermal family) and of the history check, and the quiet
+    thermal z (which should be standard normal).
+    """
+    units = [f"dt-{seed:04d}-{u:03d}" for u in range(n_units)]
+    sids = [f"eighteen_position-s{i + 1}" for i in range(len(temps))]
+    dates = [f"2026-{i + 1:02d}-15" for i in range(len(temps))]
+    truths = {u: draw_unit(get_preset("paper"), unit=u, seed=seed) for u in units}
+    coef: dict[str, pl.DataFrame] = {}
+    sess: dict[str, pl.DataFrame] = {}
+    for u in units:
+        samples, sessions = simulate_unit(
+            truths[u], sessions=list(zip(sids, temps, strict=True)), seed=seed, dates=dates
+        )
+        coef[u], sess[u] = acc_calibrations(samples, sessions), sessions
+    quiet = fleet_audit(coef, sess, units)
+    therm = quiet.filter(pl.col("check") == "thermal")
+    tested = therm.filter(pl.col("family").is_not_null())
+    z = tested["z"].to_numpy()
+    verdict_fam = quiet.select("unit", "n_families").unique()["n_families"]
+    result: dict[str, Any] = {
+        "units": n_units,
+        "temperatures_c": list(temps),
+        "thermal_checks": therm.height,
+        "thermal_tested": tested.height,
+        "families_per_unit": sorted({int(v) for v in verdict_fam.to_list()}),
+        "false_alarm_per_unit": _rate(
+            int(quiet.group_by("unit").agg(pl.col("unit_drift").first())["unit_drift"].sum()),
+            n_units,
+        ),
+        "false_alarm_per_unit_thermal": _rate(_units_with(quiet, "thermal"), n_units),
+        "false_alarm_per_unit_history": _rate(_units_with(quiet, "history"), n_units),
+        "thermal_z": {
+            "n": int(z.size),
+            "mean": float(np.mean(z)) if z.size else float("nan"),
+            "sd": float(np.std(z)) if z.size else float("nan"),
+            "median_abs": float(np.median(np.abs(z))) if z.size else float("nan"),
+            "beyond_2576": _rate(int(np.sum(np.abs(z) > 2.576)), int(z.size)),
+        },
+        "quiet_audit": quiet,
+        "jumps": {},
+    }
+    sig = therm.filter(pl.col("parameter").is_in(list(BIASES)) & pl.col("z").is_not_null())
+    sig = sig.with_columns(
+        ((pl.col("value") - pl.col("reference")) / pl.col("z")).alias("sigma")
+    ).select("unit", "parameter", "sigma")
+    hist_sig = quiet.filter(
+        (pl.col("check") == "history") & pl.col("parameter").is_in(list(BIASES))
+    ).select(
+        "unit", "parameter", ((pl.col("value") - pl.col("reference")) / pl.col("z")).alias("h")
+    )
+    ratio = sig.join(hist_sig, on=["unit", "parameter"]).select(pl.col("sigma") / pl.col("h"))
+    result["sigma_thermal_over_history_median"] = (
+        float(ratio.to_series().median()) if ratio.height else None  # type: ignore[arg-type]
+    )
+    for js, moved in jumps:
+        jumped = jumped_fleet(
+            truths, coef, sig, moved, js, last=(sids[-1], temps[-1]), seed=seed, date=dates[-1]
+        )
+        res = fleet_audit(jumped, sess, units)
+        rows = res.filter((pl.col("check") == "thermal") & pl.col("parameter").is_in(list(moved)))
+        shift = rows.join(
+            therm.select("unit", "parameter", pl.col("z").alias("z0")), on=["unit", "parameter"]
+        ).with_columns((pl.col("z") - pl.col("z0")).alias("dz"))
+        drifted = res.group_by("unit").agg(pl.col("unit_drift").first())["unit_drift"].sum()
+        result["jumps"][jump_key(js, moved)] = {
+            "sigma": js,
+            "parameters": list(moved),
+            "detection_per_unit": _rate(int(drifted), n_units),
+            "detection_per_unit_thermal": _rate(_units_with(res, "thermal"), n_units),
+            "detection_per_unit_history": _rate(_units_with(res, "history"), n_units),
+            "z_shift_median": float(np.median(shift["dz"].to_numpy())) if shift.height else None,
+            "z_shift": shift,
+            "audit": res,
+        }
+    return result
+
+
 def _fmt_rate(r: Mapping[str, Any], digits: int = 1) -> str:
     lo, hi = r["ci95"]
     return f"{r['k']}/{r['n']} = {r['rate']:.{digits}%} (95 % CI {lo:.{digits}%}..{hi:.{digits}%})"
@@ -457,11 +593,22 @@ def main() -> None:
     ap.add_argument(
         "--gyro-trials", type=int, default=None, help="thermal trials with the gyro rate table"
     )
-    ap.add_argument("--units", type=int, default=None, help="units of the drift fleet")
+    ap.add_argument(
+        "--units", type=int, default=None, help="units of the 25 C drift fleet (0: skip)"
+    )
+    ap.add_argument(
+        "--thermal-units",
+        type=int,
+        default=None,
+        help="units of the drift fleet calibrated at 5, 25 and 45 C (0: skip)",
+    )
     args = ap.parse_args()
     trials = args.trials if args.trials is not None else (3 if args.quick else 45)
     g_trials = args.gyro_trials if args.gyro_trials is not None else (3 if args.quick else 45)
     n_units = args.units if args.units is not None else (20 if args.quick else 300)
+    n_t_units = (
+        args.thermal_units if args.thermal_units is not None else (20 if args.quick else 300)
+    )
     t0 = time.perf_counter()
     acc_rows: list[dict[str, Any]] = []
     gyr_rows: list[dict[str, Any]] = []
@@ -478,8 +625,10 @@ def main() -> None:
         "gyr": thermal_summary(gyr_rows, GYR_PARAMS),
     }
     t1 = time.perf_counter()
-    drift = drift_fleet(n_units=n_units, seed=5)
+    drift = drift_fleet(n_units=n_units, seed=5) if n_units else None
     t_drift = time.perf_counter() - t1
+    drift_t = drift_fleet_thermal(n_units=n_t_units, seed=7) if n_t_units else None
+    t_drift_t = time.perf_counter() - t1 - t_drift
     print(
         f"thermal: {trials} accelerometer-only + {g_trials} accelerometer-and-gyro simulated "
         f"units at {len(TEMPS)} temperatures ({t_acc:.0f} s + {t_gyr:.0f} s)"
@@ -499,22 +648,50 @@ def main() -> None:
             f"{v['coverage_95']:8.1%}   (order CI {lo:.1%}..{hi:.1%}; coverage over "
             f"{v['coefficients']} coefficients, CI {clo:.1%}..{chi:.1%})"
         )
-    print(
-        f"drift audit: {n_units} units x 4 sessions, accelerometer triad_lm, "
-        f"{drift['families_per_unit']} families per unit, alpha 0.01 per unit ({t_drift:.0f} s)"
-    )
-    print(f"  no drift: units flagged {_fmt_rate(drift['false_alarm_per_unit'])}")
-    print(
-        f"            history rows flagged {_fmt_rate(drift['flagged_rows_per_check'], 2)}; "
-        f"|z| > 2.576 {_fmt_rate(drift['z_beyond_2576_per_check'], 2)}"
-    )
-    for v in drift["jumps"].values():
-        what = ", ".join(v["parameters"])
+    if drift is not None:
         print(
-            f"  {v['sigma']:g} sigma on {what}: units flagged {_fmt_rate(v['detection_per_unit'])};"
-            f" moved rows flagged {v['moved_rows_flagged_per_check']['rate']:.1%}; "
-            f"median z shift {v['z_shift_median']:.2f}"
+            f"drift audit: {n_units} units x 4 sessions, accelerometer triad_lm, "
+            f"{drift['families_per_unit']} families per unit, alpha 0.01 per unit ({t_drift:.0f} s)"
         )
+        print(f"  no drift: units flagged {_fmt_rate(drift['false_alarm_per_unit'])}")
+        print(
+            f"            history rows flagged {_fmt_rate(drift['flagged_rows_per_check'], 2)}; "
+            f"|z| > 2.576 {_fmt_rate(drift['z_beyond_2576_per_check'], 2)}"
+        )
+        for v in drift["jumps"].values():
+            what = ", ".join(v["parameters"])
+            print(
+                f"  {v['sigma']:g} sigma on {what}: units flagged "
+                f"{_fmt_rate(v['detection_per_unit'])}; moved rows flagged {v['moved_rows_flagged_per_check']['rate']:.1%}; "
+                f"median z shift {v['z_shift_median']:.2f}"
+            )
+    if drift_t is not None:
+        v = drift_t
+        temps = ", ".join(f"{t:g}" for t in v["temperatures_c"])
+        zq = v["thermal_z"]
+        print(
+            f"drift audit, thermal variant: {n_t_units} units, sessions at {temps} C (latest "
+            f"last), {v['families_per_unit']} families per unit, alpha 0.01 ({t_drift_t:.0f} s)"
+        )
+        print(f"  no drift: units flagged {_fmt_rate(v['false_alarm_per_unit'])}")
+        print(
+            f"            by the thermal check {_fmt_rate(v['false_alarm_per_unit_thermal'])}; "
+            f"by the history check {_fmt_rate(v['false_alarm_per_unit_history'])}"
+        )
+        print(
+            f"            thermal z ({zq['n']} tested of {v['thermal_checks']}): mean "
+            f"{zq['mean']:+.3f}, sd {zq['sd']:.3f}, median |z| {zq['median_abs']:.3f}, "
+            f"|z| > 2.576 {_fmt_rate(zq['beyond_2576'], 2)}"
+        )
+        for j in v["jumps"].values():
+            what = ", ".join(j["parameters"])
+            print(
+                f"  {j['sigma']:g} sigma (thermal) on {what}: units flagged "
+                f"{_fmt_rate(j['detection_per_unit'])}; by the thermal check "
+                f"{_fmt_rate(j['detection_per_unit_thermal'])}; by the history check "
+                f"{_fmt_rate(j['detection_per_unit_history'])}; median z shift "
+                f"{j['z_shift_median']:.2f}"
+            )
     load = Path("/proc/loadavg").read_text().split()[:3]
     print(f"load average: {' '.join(load)}")
 
@@ -527,13 +704,28 @@ def main() -> None:
         "temperatures_c": list(TEMPS),
         "sample_rate_hz": RATE_HZ,
         "thermal": summary,
-        "drift": {
+        "drift": None
+        if drift is None
+        else {
             **plain(drift),
             "sigma": "sqrt(se_latest^2 + s_hist^2/m), the audit's own sd of latest - history",
             "alpha": 0.01,
             "jumps": {k: plain(v) for k, v in drift["jumps"].items()},
         },
-        "seconds": {"thermal_acc": t_acc, "thermal_gyro": t_gyr, "drift": t_drift},
+        "drift_thermal": None
+        if drift_t is None
+        else {
+            **plain(drift_t),
+            "sigma": "sqrt(se_latest^2 + se_pred^2), the thermal check's own sd",
+            "alpha": 0.01,
+            "jumps": {k: plain(v) for k, v in drift_t["jumps"].items()},
+        },
+        "seconds": {
+            "thermal_acc": t_acc,
+            "thermal_gyro": t_gyr,
+            "drift": t_drift,
+            "drift_thermal": t_drift_t,
+        },
         "loadavg": load,
     }
     path = Path(__file__).resolve().parent / "results" / "thermal_sim.json"

@@ -298,29 +298,221 @@ def test_absolute_limits_and_fleet_outliers() -> None:
     assert flagged_units(audit) == []
     v = unit_verdicts(audit).filter(pl.col("unit") == "u004").row(0, named=True)
     assert not v["drift"] and v["limit_flags"] == 1 and v["fleet_flags"] == 1
-    assert v["reason"] == "no history or temperature model to test against"
+    assert v["reason"].startswith("not tested: no earlier session at the latest calibration's")
 
 
-def test_check_against_the_units_own_temperature_model() -> None:
-    temps = [0.0, 20.0, 40.0, 60.0]
-    hist = pl.DataFrame(
+def _thermal_rows(
+    unit: str,
+    sessions: list[tuple[float, dict[str, float]]],
+) -> list[dict[str, object]]:
+    """REGISTRY rows of one unit: ``(temp_c, {parameter: value})`` per session, in date order."""
+    return [
         {
-            "sensor": ["acc"] * 4,
-            "method": ["triad_lm"] * 4,
-            "parameter": ["b_x"] * 4,
-            "value": [0.1 + 0.001 * (t - 25.0) for t in temps],
-            "se": [SE] * 4,
-            "temp_c": temps,
+            "unit": unit,
+            "session": f"s{i:02d}",
+            "date": f"2026-01-{i + 1:02d}",
+            "temp_c": temp,
+            "sensor": "acc",
+            "method": "triad_lm",
+            "parameter": name,
+            "value": value,
+            "se": SE,
+            "uom": "",
+            "source_hash": "0" * 64,
+            "source": "acc_coefficients",
         }
+        for i, (temp, values) in enumerate(sessions)
+        for name, value in values.items()
+    ]
+
+
+def _bias_curve(rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Per bias ``(c0, c1, c2)`` of ``c0 + c1 dT + c2 dT^2`` (dT = T - 25): tens of sigma of
+    temperature dependence over 5..45 C, so the model's order is never in doubt."""
+    out = {}
+    for name in TRIAD["bias"]:
+        c1 = rng.choice([-1.0, 1.0]) * rng.uniform(1.0, 3.0) * SE
+        c2 = rng.choice([-1.0, 1.0]) * rng.uniform(0.05, 0.1) * SE
+        out[name] = np.array([rng.normal(0.0, 0.05), c1, c2])
+    return out
+
+
+def _at(curve: dict[str, np.ndarray], temp: float) -> dict[str, float]:
+    dt = temp - 25.0
+    return {k: float(c[0] + c[1] * dt + c[2] * dt * dt) for k, c in curve.items()}
+
+
+def test_a_jump_absorbed_by_the_in_sample_model_is_flagged_out_of_sample() -> None:
+    """Earlier sessions at 5 and 45 C, the latest at 25 C with a 6-sigma jump on the three biases.
+
+    The unit's stored model (all sessions) takes the 25 C point as its third temperature, BIC adds
+    the quadratic term and the curve passes through the jumped point: the in-sample z is nil. The
+    model of the earlier sessions predicts 25 C from 5 and 45 C and sees the jump."""
+    rng = np.random.default_rng(12)
+    slope = {"b_x": 2.0 * SE, "b_y": -3.0 * SE, "b_z": 1.5 * SE}
+    jump = {"b_x": 6.0 * SE, "b_y": -6.0 * SE, "b_z": 6.0 * SE}
+
+    def values(temp: float, moved: bool = False) -> dict[str, float]:
+        return {
+            k: 0.1 + s * (temp - 25.0) + rng.normal(0.0, SE) + (jump[k] if moved else 0.0)
+            for k, s in slope.items()
+        }
+
+    sessions = [(t, values(t)) for t in (5.0, 45.0, 5.0, 45.0)] + [(25.0, values(25.0, True))]
+    reg = pl.DataFrame(_thermal_rows("u1", sessions), schema=REGISTRY)
+
+    # what the check compared with before: the stored model, fitted on every session
+    points = reg.select("sensor", "method", "parameter", "value", "se", "temp_c")
+    stored = fit_thermal_model(points, unit="u1")
+    latest = reg.filter(pl.col("session") == "s04")
+    z_in = {}
+    for r in latest.iter_rows(named=True):
+        ref, ref_se, inside = stored.evaluate(
+            sensor="acc", method="triad_lm", parameter=r["parameter"], temp_c=25.0
+        )
+        assert inside and stored.fits[("acc", "triad_lm", r["parameter"], "all")].order == 2
+        z_in[r["parameter"]] = (r["value"] - ref) / np.hypot(SE, ref_se)
+    assert max(abs(z) for z in z_in.values()) < 0.5
+
+    audit = audit_fleet(reg, thermal={"u1": stored})
+    assert audit.filter(pl.col("check") == "history").height == 0  # no earlier 25 C session
+    thermal = audit.filter(pl.col("check") == "thermal").sort("parameter")
+    assert thermal["parameter"].to_list() == ["b_x", "b_y", "b_z"]
+    for r in thermal.iter_rows(named=True):
+        assert abs(r["z"]) > 3.0 and np.sign(r["z"]) == np.sign(jump[r["parameter"]])
+        # the earlier sessions' straight line at 25 C: its se is that of the mean of four points,
+        # inflated when their scatter about the line exceeds the stated errors
+        sigma = (r["value"] - r["reference"]) / r["z"]
+        assert np.hypot(SE, SE / 2.0) * (1 - 1e-9) <= sigma <= 1.5 * SE
+        assert "earlier sessions at 2 temperatures, 5.0..45.0 C, at 25.0 C" in r["reason"]
+    assert thermal["flagged"].all() and (thermal["family"] == "bias").all()
+    assert thermal["family_chi2"][0] > 40.0  # 3 x 6^2 / 1.25 = 86 expected, plus noise
+    assert flagged_units(audit) == ["u1"]
+    v = unit_verdicts(audit).row(0, named=True)
+    assert v["drift"] and v["families"].startswith("acc triad_lm biases (thermal, p ")
+    # the stored (in-sample) model does not enter the decision: the same audit without it
+    alone = audit_fleet(reg).filter(pl.col("check") == "thermal").sort("parameter")
+    assert alone["z"].to_list() == thermal["z"].to_list()
+
+
+def test_a_quiet_units_thermal_z_is_standard_normal() -> None:
+    """400 quiet units with curved bias temperature dependences, earlier sessions at 5, 25 and
+    45 C twice, the latest at 25 C (also a history check) or 35 C (thermal check only)."""
+    rng = np.random.default_rng(2026)
+    rows: list[dict[str, object]] = []
+    n_units = 400
+    for u in range(n_units):
+        curve = _bias_curve(rng)
+        temps = [5.0, 25.0, 45.0, 5.0, 25.0, 45.0, 25.0 if u % 2 else 35.0]
+        noisy = [(t, {k: v + rng.normal(0.0, SE) for k, v in _at(curve, t).items()}) for t in temps]
+        rows += _thermal_rows(f"u{u:03d}", noisy)
+    audit = audit_fleet(pl.DataFrame(rows, schema=REGISTRY))
+    thermal = audit.filter(pl.col("check") == "thermal")
+    assert thermal.height == 3 * n_units and thermal["z"].null_count() == 0
+    z = thermal["z"].to_numpy()
+    # 1200 z: the sd of their mean is 0.03 and of their sd about 0.02; the fit's covariance is
+    # inflated when its scatter exceeds the stated errors (never deflated), so the sd is a little
+    # below 1 (0.96 here); the in-sample residual of a fit on all seven gives 0.69
+    assert abs(z.mean()) < 0.12 and 0.88 < z.std() < 1.1
+    assert 0.03 <= np.mean(np.abs(z) > 1.96) <= 0.08
+    verdicts = unit_verdicts(audit)
+    # units whose latest is at 25 C also have a history family: two families, else one
+    fam = dict(zip(verdicts["unit"], verdicts["n_families"], strict=True))
+    assert {fam[f"u{u:03d}"] for u in range(1, n_units, 2)} == {2}
+    assert {fam[f"u{u:03d}"] for u in range(0, n_units, 2)} == {1}
+    # the family-wise rule over both checks: nominal 1 % of quiet units; 3 % is far beyond luck
+    assert verdicts["drift"].mean() <= 0.03  # type: ignore[operator]
+
+
+def test_thermal_checks_that_cannot_be_made_are_named_not_tested() -> None:
+    base = {"b_x": 0.1, "b_y": 0.2, "b_z": 0.3}
+    one_temp = [(25.0, base), (25.0, base), (25.0, base), (45.0, base)]
+    two_temps = [(5.0, base), (25.0, base), (5.0, base), (25.0, base)]
+    rows = (
+        _thermal_rows("one-temperature", one_temp)
+        + _thermal_rows("outside", [*two_temps, (45.0, base)])
+        + _thermal_rows("just-outside", [*two_temps, (26.5, base)])
+        + _thermal_rows("all-at-25", [(25.0, base)] * 4)
     )
-    model = fit_thermal_model(hist, unit="u000")
-    coef, sess = _fleet(np.random.default_rng(2), n_units=1, n_sessions=1)
-    coef = coef.with_columns(
-        pl.lit(0.1 + 0.001 * 5.0 + 10 * SE).alias("value"), pl.lit(30.0).alias("temp_c")
+    audit = audit_fleet(pl.DataFrame(rows, schema=REGISTRY))
+
+    def thermal(unit: str) -> pl.DataFrame:
+        return audit.filter((pl.col("unit") == unit) & (pl.col("check") == "thermal"))
+
+    one = thermal("one-temperature")
+    assert one.height == 3 and one["z"].null_count() == 3 and one["reference"].null_count() == 3
+    assert one["family"].null_count() == 3 and not one["flagged"].any()
+    assert (
+        one["reason"]
+        .str.starts_with(
+            "not tested: the unit's 3 earlier session(s) are at one temperature (25.0 C)"
+        )
+        .all()
     )
-    audit = audit_fleet(build_registry({"fit.acc_triad": coef}, sess), thermal={"u000": model})
-    row = audit.filter(pl.col("check") == "thermal")
-    assert row.height == 1 and row["flagged"][0]
-    assert "temperature model at 30.0 C" in row["reason"][0] and row["family"][0] == "bias"
+    out = thermal("outside")
+    assert out["z"].null_count() == 3 and out["family"].null_count() == 3
+    assert (
+        out["reason"]
+        .str.starts_with(
+            "not tested: 45.0 C is outside the temperatures of the unit's 4 earlier sessions, "
+            "5.0..25.0 C (by more than 2 C); the audit does not extrapolate"
+        )
+        .all()
+    )
+    # neither unit has anything to test: no history at 45 C either
+    for unit in ("one-temperature", "outside"):
+        v = unit_verdicts(audit).filter(pl.col("unit") == unit).row(0, named=True)
+        assert v["n_families"] == 0 and not v["drift"]
+        assert v["reason"].startswith("not tested: no earlier session at the latest")
+    # 1.5 C beyond the range is within the history tolerance: tested, extrapolation said
+    near = thermal("just-outside")
+    assert near["z"].null_count() == 0 and (near["family"] == "bias").all()
+    assert near["reason"].str.contains("1.5 C beyond their range, extrapolated").all()
+    assert not near["flagged"].any()
+    # a unit calibrated at one temperature only has no temperature model: no thermal rows
+    assert thermal("all-at-25").height == 0
+    # an explicit temperature outside the earlier range is not tested either
+    hot = audit_fleet(pl.DataFrame(rows, schema=REGISTRY), temp_c=60.0)
+    hot_rows = hot.filter((pl.col("unit") == "just-outside") & (pl.col("check") == "thermal"))
+    assert hot_rows["reason"].str.starts_with("not tested: 60.0 C is outside").all()
+
+
+def test_temp_c_compares_the_latest_calibration_with_the_earlier_model_there() -> None:
+    """``temp_c``: the latest calibration's value (made at 30 C) against the earlier sessions'
+    model at today's temperature; the stored model is only quoted in the reason."""
+    line = {"b_x": lambda t: 0.1 + 0.001 * (t - 25.0)}  # 0.5 sigma per C
+    sessions = [(t, {"b_x": line["b_x"](t)}) for t in (0.0, 20.0, 40.0, 60.0, 30.0)]
+    reg = pl.DataFrame(_thermal_rows("u000", sessions), schema=REGISTRY)
+    now = audit_fleet(reg).filter(pl.col("check") == "thermal").row(0, named=True)
+    assert now["z"] == pytest.approx(0.0, abs=1e-6) and not now["flagged"]
+    assert now["reference"] == pytest.approx(0.105, abs=1e-9)
+    # a stored model that disagrees (fitted on other values) changes nothing but the reason
+    other = reg.with_columns(pl.col("value") + 0.05).select(
+        "sensor", "method", "parameter", "value", "se", "temp_c"
+    )
+    stored = fit_thermal_model(other, unit="u000")
+    audit = audit_fleet(reg, thermal={"u000": stored}, temp_c=50.0)
+    row = audit.filter(pl.col("check") == "thermal").row(0, named=True)
+    assert row["reference"] == pytest.approx(0.125, abs=1e-9)  # the earlier line at 50 C
+    assert row["z"] < -5 and row["flagged"] and row["family"] == "bias"
+    assert (
+        "of the unit's 4 earlier sessions at 4 temperatures, 0.0..60.0 C, at 50.0 C"
+        in row["reason"]
+    )
+    assert (
+        "stored model of all sessions (in-sample, not tested) gives 0.175 at 50.0 C"
+        in row["reason"]
+    )
     assert flagged_units(audit) == ["u000"]
-    assert row["reference"][0] == pytest.approx(0.105, abs=1e-9)
+
+
+def test_thermal_max_order_is_validated_in_one_line() -> None:
+    for bad in (-1, 6, 1.5, True):
+        with pytest.raises(ValueError, match=r"^thermal_max_order = .*: must be an integer") as e:
+            AuditParams(thermal_max_order=bad)  # type: ignore[arg-type]
+        assert "\n" not in str(e.value)
+    from strapcal.pipeline.config import build_params
+    from strapcal.stages.fleet import AuditStageParams
+
+    got = build_params(AuditStageParams, {"thermal_max_order": 1}).audit_params()
+    assert got.thermal_max_order == 1

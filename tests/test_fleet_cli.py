@@ -1,8 +1,9 @@
 """``strapcal registry``, ``strapcal audit`` and ``strapcal export-thermal`` on a real project run.
 
-A two-unit simulated fleet (``benchmarks/fleet/pipeline.yaml`` at a low sample rate) is run
-once through the engine; the commands are invoked through the real Typer app and their output is
-checked against the stage outputs in the store and against the temperature model itself.
+A two-unit simulated fleet (``benchmarks/fleet/pipeline.yaml`` at a low sample rate, with a
+fourth chamber temperature) is run once through the engine; the commands are invoked through the
+real Typer app and their output is checked against the stage outputs in the store and against
+the temperature model itself.
 """
 
 from __future__ import annotations
@@ -24,6 +25,10 @@ from strapcal.cli import app
 
 TEMPLATE = Path(__file__).resolve().parents[1] / "benchmarks" / "fleet" / "pipeline.yaml"
 UNITS = ["cli-0001", "cli-0002"]
+#: Chamber temperatures of every unit. The simulator dates every session alike, so the latest
+#: calibration is the last session id, ``...-T8``: at 8 C, inside the 5..45 C of the earlier ones,
+#: which the audit's thermal check can therefore test against.
+TEMPS_C = [5.0, 25.0, 45.0, 8.0]
 
 runner = CliRunner()
 
@@ -32,6 +37,7 @@ def _write_project(root: Path, units: list[str], *, edit: Any = None) -> Path:
     doc = yaml.safe_load(TEMPLATE.read_text())
     doc["units"] = units
     doc["params"]["sample_rate_hz"] = 25.0
+    doc["stages"]["simulate"]["params"]["temperatures_c"] = list(TEMPS_C)
     if edit is not None:
         edit(doc)
     root.mkdir(parents=True, exist_ok=True)
@@ -73,20 +79,20 @@ def test_registry_json_is_the_stage_table_and_filters(project: Path) -> None:
     rows = _json(_cli("registry", "--json", "--project", str(project)))
     assert len(rows) == stored.height > 0
     assert {r["unit"] for r in rows} == set(UNITS)
-    # every unit: 12 acc + 12 gyr triad parameters at each of three temperatures
+    # every unit: 12 acc + 12 gyr triad parameters at each of four temperatures
     for unit in UNITS:
         mine = [r for r in rows if r["unit"] == unit]
-        assert len(mine) == 2 * 12 * 3
+        assert len(mine) == 2 * 12 * len(TEMPS_C)
         assert {r["method"] for r in mine} == {"triad_lm"}
         assert all(len(r["source_hash"]) == 64 for r in mine)
     one = _json(_cli("registry", "--unit", "cli-0002", "--json", "--project", str(project)))
-    assert {r["unit"] for r in one} == {"cli-0002"} and len(one) == 72
+    assert {r["unit"] for r in one} == {"cli-0002"} and len(one) == 2 * 12 * len(TEMPS_C)
     b_x = _json(
         _cli(
             "registry", "--unit", "cli-0002", "--param", "b_x", "--json", "--project", str(project)
         )
     )
-    assert len(b_x) == 6 and {r["sensor"] for r in b_x} == {"acc", "gyr"}
+    assert len(b_x) == 2 * len(TEMPS_C) and {r["sensor"] for r in b_x} == {"acc", "gyr"}
     expect = stored.filter((pl.col("unit") == "cli-0002") & (pl.col("parameter") == "b_x"))
     assert sorted(r["value"] for r in b_x) == sorted(expect["value"].to_list())
     # the simulator dates every session 2000-01-01: --since is inclusive
@@ -117,11 +123,16 @@ def test_audit_json_matches_the_audit_stage(project: Path) -> None:
         g = got[tuple(r[k] for k in key)]
         assert g["flagged"] == r["flagged"]
         assert (g["z"] is None and r["z"] is None) or math.isclose(g["z"], r["z"], rel_tol=1e-12)
-    # each unit's latest calibration is checked against its own temperature model
+    # each unit's latest calibration is checked against the temperature model of its earlier
+    # sessions (not the stored model, which was fitted on the latest one too)
     thermal = [r for r in rows if r["check"] == "thermal"]
     assert {r["unit"] for r in thermal} == set(UNITS)
-    assert {r["session"] for r in thermal} <= {"eighteen_position-T5", "eighteen_rate-T5"}
-    # sessions at three different temperatures are no history of each other
+    assert {r["session"] for r in thermal} == {"eighteen_position-T8", "eighteen_rate-T8"}
+    tested = [r for r in thermal if r["family"] is not None]
+    assert tested and all(r["z"] is not None for r in tested)
+    where = "of the unit's 3 earlier sessions at 3 temperatures, 5.0..45.0 C, at 8.0 C"
+    assert all(where in r["reason"] for r in tested)
+    # sessions at four different temperatures (8 C is 3 C from 5 C) are no history of each other
     assert not [r for r in rows if r["check"] == "history"]
     one = _json(_cli("audit", "--unit", "cli-0002", "--json", "--project", str(project)))
     assert one and {r["unit"] for r in one} == {"cli-0002"}
@@ -157,7 +168,7 @@ def test_audit_json_shows_each_units_verdict(project: Path) -> None:
         mine = [r for r in rows if r["unit"] == unit]
         # one verdict per unit, repeated on each of its rows
         assert len({(r["unit_drift"], r["unit_p"], r["n_families"]) for r in mine}) == 1
-        thermal = [r for r in mine if r["check"] == "thermal"]
+        thermal = [r for r in mine if r["check"] == "thermal" and r["family"] is not None]
         # thermal check only (no history at one temperature): 4 acc + 3 gyr families
         assert mine[0]["n_families"] == len({(r["sensor"], r["family"]) for r in thermal}) == 7
         assert mine[0]["alpha"] == 0.01
@@ -167,8 +178,8 @@ def test_audit_json_shows_each_units_verdict(project: Path) -> None:
     for v in verdicts:
         row = next(r for r in rows if r["unit"] == v["unit"])
         assert v["drift"] == row["unit_drift"] and v["unit_p"] == row["unit_p"]
-    # today's temperature far from the latest calibration's (5 C): the temperature model moves
-    # the biases by tens of sigma, and every unit is flagged with its bias families named
+    # today's temperature far from the latest calibration's (8 C): the earlier sessions' model
+    # at 45 C is far from the latest biases, and every unit is flagged with its bias families
     hot = _json(
         _cli("audit", "--units", "--temperature", "45", "--json", "--project", str(project))
     )
@@ -176,6 +187,15 @@ def test_audit_json_shows_each_units_verdict(project: Path) -> None:
     assert all("triad_lm biases (thermal" in v["families"] for v in hot)
     table = _cli("audit", "--temperature", "45", "--project", str(project))
     assert table.exit_code == 0 and "drifted: unit p" in table.stdout
+    # beyond the earlier sessions' temperatures the model is not extrapolated: nothing tested
+    cold = _json(_cli("audit", "--temperature", "-20", "--json", "--project", str(project)))
+    cold_thermal = [r for r in cold if r["check"] == "thermal"]
+    assert cold_thermal and all(r["z"] is None and r["family"] is None for r in cold_thermal)
+    assert all(
+        r["reason"].startswith("not tested: -20.0 C is outside the temperatures of the unit's 3")
+        for r in cold_thermal
+    )
+    assert {r["n_families"] for r in cold} == {0} and not any(r["unit_drift"] for r in cold)
 
 
 def test_audit_alpha_is_validated(project: Path) -> None:

@@ -17,12 +17,39 @@ Audit: per-parameter statistics
       ``z = (latest - mean(history)) / sigma`` with ``sigma = sqrt(se_latest^2 + s_hist^2 / m)``,
       where ``s_hist`` is the larger of the history's scatter and its stated errors ("sigma" of a
       drift is this standard deviation of ``latest - mean(history)``);
-    - its own temperature model at the latest session's temperature, when a model exists
-      (check ``thermal``): ``z = (latest - model(T)) / sqrt(se_latest^2 + se_model(T)^2)``.
-      When the latest calibration is one of the model's own points, the model follows it and this
-      z is an in-sample residual and understates a jump (two quiet simulated units calibrated at
-      three temperatures: median ``|z|`` 0.39, largest 1.1); the history check has no such blind
-      spot.
+    - its own temperature model (check ``thermal``), out of sample: a temperature polynomial
+      fitted to the unit's EARLIER sessions only (every temperature; the latest calibration is
+      not one of its points) with the order-selection rule of the ``thermal.fit`` stage
+      (:func:`strapcal.thermal.fit_polynomial`: BIC with the chi-square floor, at most
+      ``thermal_max_order``, covariance inflated when the scatter exceeds the stated errors),
+      predicts the coefficient at a temperature ``T``, and
+      ``z = (latest - pred(T)) / sqrt(se_latest^2 + se_pred(T)^2)`` with ``se_pred`` the
+      prediction's standard error from that fit. ``T`` is the latest calibration's temperature,
+      or ``temp_c`` when given: the latest calibration's value (made at its own temperature) is
+      then compared with the earlier sessions' model at ``temp_c``, i.e. "does the latest
+      calibration, used as it is, match what the unit's temperature model expects at
+      ``temp_c``?" (a unit with a temperature dependence is then flagged for it; the false-alarm
+      guarantee below is for the default ``T``). The question answered is "does this unit still
+      match its own temperature model?"; a model fitted on all sessions would follow the latest
+      point and give an in-sample residual that hides a jump (two quiet simulated units at three
+      temperatures: median ``|z|`` 0.39, largest 1.1).
+
+      Temperatures closer than ``history_temp_tol_c`` count as one temperature (the history
+      check's notion of "the same temperature"; temperatures are single-linkage grouped). A
+      coefficient whose calibrations, latest included, are all at one temperature gets no
+      ``thermal`` row. The row is kept but NOT tested (``z`` and ``reference`` null, ``reason``
+      starting with ``not tested:``) when the earlier sessions are at one temperature (no model
+      to test against) or are fewer than three (two sessions at two temperatures leave no degree
+      of freedom for a slope: :func:`~strapcal.thermal.fit_polynomial` would force order 0, a
+      constant blind to the temperature dependence), when ``T`` lies more than
+      ``history_temp_tol_c`` outside the range of the earlier sessions' temperatures (the audit
+      does not extrapolate a temperature model: the polynomial's order was chosen inside the
+      range, and its error beyond it is only as good as that choice), when the calibration
+      states no temperature, or when the fit gives no finite standard error. Within ``history_temp_tol_c`` of the range the prediction is
+      tested with the fit's own (extrapolation) standard error and the reason says by how much
+      ``T`` lies outside the range. The ``thermal`` input (the stored model of all sessions) is
+      not used for the decision; with ``temp_c`` its value at ``temp_c`` is quoted in the reason,
+      marked in-sample.
 
     Each such row keeps its ``z`` and ``reference`` so the table shows which parameter moved.
 
@@ -54,7 +81,11 @@ Audit: the per-unit decision (family-wise rule)
        The unit drifted (``unit_drift``) when its smallest ``p <= alpha / F``: this is the
        Bonferroni rule, so the probability that a unit which has not drifted is flagged is at most
        ``alpha`` whatever the dependence between families (the history and thermal checks of one
-       coefficient share its latest value); Holm names more of the rejected families than plain
+       coefficient share its latest value and, at the latest temperature, earlier sessions too),
+       as long as each family's p-value is valid, i.e. its z are standard normal for a unit that
+       did not drift: for the history check that needs stated errors that are honest, for the
+       thermal check also an earlier-session model of the right order (it is out of sample, so
+       the latest value is independent of it); Holm names more of the rejected families than plain
        Bonferroni with the same guarantee. ``family_p_holm`` is the Holm-adjusted p-value (compare
        it with ``alpha``), ``unit_p = min(1, F * min p)`` the unit's adjusted p-value.
 
@@ -65,6 +96,15 @@ Audit: the per-unit decision (family-wise rule)
     0.19 (``F = 16``); 5 sigma on one bias: 0.93 to 0.86. Single-coefficient jumps of 3 sigma are
     not reliably caught by any rule that holds a 1 % per-unit false-alarm rate over dozens of
     coefficients.
+
+    Both checks (``benchmarks/thermal_sim.py``, 1000 simulated units calibrated at 5, 25 and
+    45 C twice, then at 25 C; ``F = 8``): 0.6 % of quiet units flagged (Wilson 95 % interval
+    0.3..1.3 %), quiet thermal z with sd 1.04 and median ``|z|`` 0.62; a 3-sigma jump (the
+    thermal check's sigma) on the three biases is flagged in 93.5 % of units (thermal families
+    alone 92.6 %), 5 sigma in 100 %. The thermal z is standard normal only as far as the earlier
+    sessions resolve the temperature curve: with a quadratic term of about one se over 20 C
+    (``benchmarks/thermal.py``) 1.45 % of quiet thermal z exceed 2.576 (1 % nominal), while the
+    per-unit rate stays at 0.9 %.
 
     Row flags follow the unit decision: a ``history``/``thermal`` row is ``flagged`` when its
     family is rejected and it is among the family's contributors (``|z| >= 1.96``, or the largest
@@ -93,8 +133,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import polars as pl
 
-from strapcal.errors import InputError
-from strapcal.thermal import ThermalModel
+from strapcal.errors import FitError, InputError
+from strapcal.thermal import ThermalModel, fit_polynomial
 
 __all__ = [
     "AUDIT",
@@ -268,7 +308,10 @@ class AuditParams:
     docstring); ``robust_k``: robust z threshold of the fleet check; ``abs_limits``: parameter
     name to the largest allowed ``|value|``; ``methods``: which coefficient methods to audit;
     ``history_temp_tol_c``: earlier sessions count as history only when calibrated within this
-    many degrees of the latest one.
+    many degrees of the latest one (temperatures closer than this are one temperature, also for
+    the thermal check); ``thermal_max_order``: the highest polynomial order of the thermal
+    check's model of the earlier sessions (keep it equal to the ``thermal.fit`` stage's
+    ``max_order``).
     """
 
     alpha: float = 0.01
@@ -276,6 +319,7 @@ class AuditParams:
     abs_limits: Mapping[str, float] = field(default_factory=dict)
     methods: tuple[str, ...] = ("triad_lm", "axis_linear")
     history_temp_tol_c: float = 2.0
+    thermal_max_order: int = 3
 
     def __post_init__(self) -> None:
         alpha = self.alpha
@@ -289,6 +333,12 @@ class AuditParams:
         if not self.history_temp_tol_c >= 0:
             raise ValueError(
                 f"history_temp_tol_c = {self.history_temp_tol_c!r}: must be non-negative"
+            )
+        order = self.thermal_max_order
+        if isinstance(order, bool) or not isinstance(order, int) or not 0 <= order <= 5:
+            raise ValueError(
+                f"thermal_max_order = {order!r}: must be an integer from 0 to 5 "
+                "(the thermal.fit stage's max_order, default 3)"
             )
 
 
@@ -385,6 +435,82 @@ def _decide(rows: list[dict[str, object]], alpha: float) -> None:
                     )
 
 
+def _n_temperatures(temps: Sequence[float], tol: float) -> int:
+    """Number of distinct temperatures: sorted values more than ``tol`` apart start a new one."""
+    t = sorted(temps)
+    return (1 + sum(b - a > tol for a, b in zip(t, t[1:], strict=False))) if t else 0
+
+
+def _thermal_check(
+    r: Mapping[str, object],
+    *,
+    at: float | None,
+    tol: float,
+    max_order: int,
+) -> tuple[float | None, float | None, str | None]:
+    """``(prediction, se, what)`` of the earlier sessions' model at ``at`` (``what`` describes
+    the model for the reason), or ``(None, None, reason)`` when the check cannot be made (see
+    the module docstring)."""
+    temps = [float(t) for t in r["e_t"]]  # type: ignore[attr-defined]
+    m = len(temps)
+    n_t = _n_temperatures(temps, tol)
+    if n_t < 2:
+        where = f" ({temps[0]:.1f} C)" if temps else ""
+        return (
+            None,
+            None,
+            f"not tested: the unit's {m} earlier session(s) are at one temperature{where}; "
+            "a temperature model needs earlier calibrations at two or more temperatures",
+        )
+    if m < 3:
+        return (
+            None,
+            None,
+            f"not tested: the unit's {m} earlier sessions leave no degree of freedom for a "
+            "temperature slope; a temperature model needs 3 or more earlier calibrations at two "
+            "or more temperatures",
+        )
+    if at is None:
+        return None, None, "not tested: the latest calibration states no temperature"
+    lo, hi = min(temps), max(temps)
+    if not lo - tol <= at <= hi + tol:
+        return (
+            None,
+            None,
+            f"not tested: {at:.1f} C is outside the temperatures of the unit's {m} earlier "
+            f"sessions, {lo:.1f}..{hi:.1f} C (by more than {tol:g} C); the audit does not "
+            "extrapolate a temperature model",
+        )
+    se_list = [np.nan if v is None else float(v) for v in r["e_se"]]  # type: ignore[attr-defined]
+    try:
+        fit = fit_polynomial(
+            np.asarray(temps),
+            np.asarray(r["e_v"], dtype=np.float64),
+            se=np.asarray(se_list, dtype=np.float64),
+            t_ref=25.0,
+            max_order=max_order,
+        )
+    except FitError as exc:
+        return None, None, f"not tested: {exc}"
+    pred = float(fit.evaluate(at))
+    pred_se = float(fit.evaluate_se(at)[0])
+    if not (math.isfinite(pred) and math.isfinite(pred_se)):
+        return (
+            None,
+            None,
+            f"not tested: the temperature model of the unit's {m} earlier sessions has no "
+            "finite standard error (their calibrations state none and leave no scatter)",
+        )
+    outside = max(lo - at, at - hi, 0.0)
+    note = (
+        f"the temperature model (order {fit.order}) of the unit's {m} earlier sessions at "
+        f"{n_t} temperatures, {lo:.1f}..{hi:.1f} C, at {at:.1f} C"
+    )
+    if outside >= 0.05:  # below the 0.1 C shown: inside
+        note += f" ({outside:.1f} C beyond their range, extrapolated)"
+    return pred, pred_se, note
+
+
 def audit_fleet(
     registry: pl.DataFrame,
     *,
@@ -395,7 +521,13 @@ def audit_fleet(
     """Audit every unit's latest calibration (see module docstring); rows in :data:`AUDIT`.
 
     ``temp_c``: the temperature at which each unit's own temperature model is evaluated (e.g.
-    today's operating temperature); by default the temperature of the latest calibration.
+    today's operating temperature); by default the temperature of the latest calibration. The
+    thermal check compares the latest calibration's value with the prediction, at that
+    temperature, of a model fitted to the unit's earlier sessions only.
+
+    ``thermal``: the stored temperature models (``thermal.fit``, fitted on all sessions); not
+    used for the drift decision (they contain the latest calibration), only quoted in the
+    reason of a thermal row when ``temp_c`` is given.
     """
     p = params or AuditParams()
     reg = registry.filter(pl.col("method").is_in(list(p.methods)) & pl.col("value").is_not_null())
@@ -422,6 +554,14 @@ def audit_fleet(
         pl.len().alias("h_n"),
     )
     latest = latest.join(hist_stats, on=["unit", "sensor", "method", "parameter"], how="left")
+    earlier = (
+        ranked.filter(~pl.col("_latest") & pl.col("temp_c").is_not_null())
+        .group_by(by)
+        .agg(
+            pl.col("temp_c").alias("e_t"), pl.col("value").alias("e_v"), pl.col("se").alias("e_se")
+        )
+    )
+    latest = latest.join(earlier, on=by, how="left")
     out: list[dict[str, object]] = []
     for r in latest.sort("unit", "sensor", "method", "parameter").iter_rows(named=True):
         value = float(r["value"])
@@ -453,24 +593,35 @@ def audit_fleet(
                     tested=tested,
                 )
             )
-        model = (thermal or {}).get(str(r["unit"]))
-        key = (str(r["sensor"]), str(r["method"]), str(r["parameter"]), "all")
         at = temp_c if temp_c is not None else r["temp_c"]
-        if model is not None and key in model.fits and at is not None:
-            ref, ref_se, inside = model.evaluate(
-                sensor=key[0], method=key[1], parameter=key[2], temp_c=float(at)
+        at = None if at is None else float(at)
+        e_t = r["e_t"] or []
+        own = [] if r["temp_c"] is None else [float(r["temp_c"])]
+        if _n_temperatures([*map(float, e_t), *own], p.history_temp_tol_c) >= 2:
+            r = {**r, "e_t": e_t, "e_v": r["e_v"] or [], "e_se": r["e_se"] or []}
+            ref, ref_se, t_note = _thermal_check(
+                r, at=at, tol=p.history_temp_tol_c, max_order=p.thermal_max_order
             )
-            denom = math.sqrt(se**2 + ref_se**2)
-            z = (value - ref) / denom if denom > 0 else 0.0
-            tested = stated and math.isfinite(z)
-            reason = (
-                f"{z:+.1f} sigma from the unit's temperature model at {float(at):.1f} C"
-                if tested
-                else untested
-            )
-            if not inside:
-                reason += "; temperature outside the model's range"
-            out.append(_row(r, "thermal", ref, z, False, reason, tested=tested))
+            z_t: float | None = None
+            tested = False
+            if ref is None or ref_se is None:
+                reason = str(t_note)
+            else:
+                denom = math.sqrt(se**2 + ref_se**2)
+                z_t = (value - ref) / denom if denom > 0 else math.nan
+                tested = stated and math.isfinite(z_t)
+                reason = f"{z_t:+.1f} sigma from {t_note}" if tested else untested
+            model = (thermal or {}).get(str(r["unit"]))
+            key = (str(r["sensor"]), str(r["method"]), str(r["parameter"]), "all")
+            if temp_c is not None and model is not None and key in model.fits:
+                v_all, _se_all, inside = model.evaluate(
+                    sensor=key[0], method=key[1], parameter=key[2], temp_c=float(temp_c)
+                )
+                reason += (
+                    f"; the stored model of all sessions (in-sample, not tested) gives "
+                    f"{v_all:.6g} at {float(temp_c):.1f} C" + ("" if inside else " (extrapolated)")
+                )
+            out.append(_row(r, "thermal", ref, z_t, False, reason, tested=tested))
         limit = p.abs_limits.get(str(r["parameter"]))
         if limit is not None:
             flagged = abs(value) > limit
@@ -505,8 +656,9 @@ def flagged_units(
     """Units rejected by the per-unit drift rule (sorted).
 
     With the default ``checks`` these are the units whose ``unit_drift`` is true: every rejected
-    family flags at least one of its rows, and only rows of rejected families are flagged. Adding ``"limit"`` and/or ``"fleet"`` also returns
-    units with a flagged row of those separate checks.
+    family flags at least one of its rows, and only rows of rejected families are flagged.
+    Adding ``"limit"`` and/or ``"fleet"`` also returns units with a flagged row of those separate
+    checks.
     """
     expr = pl.col("flagged") & pl.col("check").is_in(list(checks))
     return sorted(audit.filter(expr)["unit"].unique().to_list())
@@ -538,7 +690,10 @@ def unit_verdicts(audit: pl.DataFrame) -> pl.DataFrame:
         n_fam = int(first["n_families"] or 0)
         alpha = first["alpha"]
         if n_fam == 0:
-            reason = "no history or temperature model to test against"
+            reason = (
+                "not tested: no earlier session at the latest calibration's temperature and no "
+                "temperature model of earlier sessions that covers it"
+            )
         elif drift:
             reason = (
                 f"drifted: unit p {first['unit_p']:.2g} <= alpha {alpha:g} "

@@ -170,7 +170,8 @@ def audit_cmd(
     temperature: float | None = typer.Option(
         None,
         "--temperature",
-        help="Evaluate each unit's temperature model here (today's temperature).",
+        help="Compare each unit's latest calibration with the temperature model of its earlier "
+        "sessions at this temperature (today's), instead of at the latest calibration's.",
     ),
     flagged_only: bool = typer.Option(False, "--flagged", help="Only flagged rows (units)."),
     units_only: bool = typer.Option(
@@ -179,15 +180,19 @@ def audit_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print JSON rows on stdout."),
     project: Path | None = typer.Option(None, "--project", "-C", help=PROJECT_HELP),
 ) -> None:
-    """Decide per unit whether its latest calibration drifted from its history or temperature
-    model; also list the absolute-limit and fleet-outlier checks.
+    """Decide per unit whether its latest calibration drifted from its history or from the
+    temperature model of its earlier sessions; also list the absolute-limit and fleet-outlier
+    checks.
 
     A unit is flagged when one of its parameter families (biases, scale factors, misalignment,
     nonlinearity) moved: chi-square of the family's z, Holm over the unit's families, so at most
     alpha of the units that did not drift are flagged. The table shows the per-unit verdicts, then
     the per-parameter rows (--json: the rows, each with its unit's verdict in unit_drift and
-    unit_p; --units: the verdicts only). alpha, limits, methods and the history temperature
-    tolerance default to the params of the project's fleet.audit stage.
+    unit_p; --units: the verdicts only). The temperature model of the check is fitted to each
+    unit's sessions before the latest one (the stored thermal.fit model contains the latest and
+    is only quoted); it is not extrapolated beyond their temperatures (those rows say "not
+    tested"). alpha, limits, methods, the history temperature tolerance and the model's highest
+    order default to the params of the project's fleet.audit stage.
 
     Examples:
     $ strapcal audit --units
@@ -210,6 +215,7 @@ def audit_cmd(
             abs_limits=dict(base.abs_limits),
             methods=tuple(base.methods),
             history_temp_tol_c=base.history_temp_tol_c,
+            thermal_max_order=base.thermal_max_order,
         )
     except ValueError as exc:
         fail(f"--alpha/--robust-k: {exc}")

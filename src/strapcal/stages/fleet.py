@@ -212,7 +212,9 @@ class AuditStageParams:
     """Drift audit thresholds (see :class:`strapcal.audit.AuditParams`).
 
     ``alpha``: the per-unit false-alarm probability of the drift decision (default 0.01);
-    ``robust_k``: robust z threshold of the separate fleet-outlier check.
+    ``robust_k``: robust z threshold of the separate fleet-outlier check;
+    ``thermal_max_order``: highest order of the thermal check's model of each unit's earlier
+    sessions (keep it equal to the ``thermal.fit`` stage's ``max_order``).
     """
 
     alpha: float = 0.01
@@ -220,6 +222,7 @@ class AuditStageParams:
     abs_limits: Mapping[str, float] = field(default_factory=dict)
     methods: tuple[str, ...] = ("triad_lm", "axis_linear")
     history_temp_tol_c: float = 2.0
+    thermal_max_order: int = 3
 
     def __post_init__(self) -> None:
         self.audit_params()
@@ -232,6 +235,7 @@ class AuditStageParams:
             abs_limits=dict(self.abs_limits),
             methods=tuple(self.methods),
             history_temp_tol_c=self.history_temp_tol_c,
+            thermal_max_order=self.thermal_max_order,
         )
 
 
@@ -245,8 +249,10 @@ class AuditStageParams:
     modules=("strapcal.audit", "strapcal.thermal"),
 )
 def fleet_audit(ctx: StageContext, params: AuditStageParams) -> dict[str, pl.DataFrame]:
-    """Decide per unit whether its latest calibration drifted from its history or temperature
-    model (family-wise false-alarm probability ``alpha``); also the limit and fleet checks."""
+    """Decide per unit whether its latest calibration drifted from its history or from the
+    temperature model of its earlier sessions (family-wise false-alarm probability ``alpha``);
+    also the limit and fleet checks. The ``thermal`` input (models of all sessions) is not used
+    for the decision (see :mod:`strapcal.audit`)."""
     thermal = ctx.inputs.get("thermal")
     models = (
         models_from_frame(thermal) if isinstance(thermal, pl.DataFrame) and thermal.height else {}
