@@ -534,9 +534,15 @@ def _newton_start(
             t *= 0.5
             if t < 1e-4:
                 return q
+        crawl = cost - c_t <= 1e-7 * cost and size > 1e-3
         q, e, cost = trial, e_t, c_t
         if size < 1e-6 and size > 0.5 * prev:
             break  # stalled at the rounding level of the residual
+        if crawl:
+            # a step of a thousandth of a standard error or more that leaves the cost flat:
+            # the linearisation misses the curvature here (e.g. rows held off by a bound);
+            # the convex steps, which add it, take over from this point
+            break
         prev = size
     return q
 
