@@ -168,7 +168,7 @@ def main() -> None:
         worker_rss = cold.worker_peak_rss_kb / 1024  # reported by each worker about itself
         noop_api = api.run(project=root, jobs=args.jobs, quiet=True)
         assert noop_api.executed == [], "no-op rerun executed stages"
-        noop_cli = min(cli_noop(root, args.jobs) for _ in range(3))
+        noop_cli = statistics.median(cli_noop(root, args.jobs) for _ in range(5))
         n_inst = len(cold.executed)
         overhead = sorted(cold.overhead_seconds.values())
         sched = sorted(cold.overhead_seconds[i] - cold.io_seconds[i] for i in cold.executed)
@@ -201,7 +201,7 @@ def main() -> None:
             "",
         ),
         ("no-op rerun (engine)", f"{result['noop_engine_seconds']:.3f} s", "<= 2 s"),
-        ("no-op rerun (CLI process)", f"{noop_cli:.3f} s", "<= 2 s"),
+        ("no-op rerun (CLI process)", f"{noop_cli:.3f} s (median of 5)", "<= 2 s"),
         (
             "overhead/instance median",
             f"{result['overhead_ms_median']:.2f} ms (p90 {result['overhead_ms_p90']:.2f})",
