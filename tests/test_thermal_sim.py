@@ -294,3 +294,17 @@ def test_a_continuous_ramp_gives_per_axis_models_with_heating_and_cooling() -> N
         0, named=True
     )
     assert b["residual_rms"] < b["raw_rms"]
+
+
+def test_thermal_check_tests_the_latest_against_the_earlier_sessions_model() -> None:
+    """Units calibrated at 5/25/45 C twice, then at 25 C: every coefficient's thermal row is
+    tested against the earlier sessions' model, and a 5-sigma jump on the three biases (in the
+    thermal check's own sigma) shifts their z by 5 and flags every unit."""
+    res = ts.drift_fleet_thermal(n_units=3, seed=21, jumps=((5.0, ts.BIASES),))
+    assert res["families_per_unit"] == [8]
+    assert res["thermal_tested"] == res["thermal_checks"] == 36
+    assert res["false_alarm_per_unit"]["k"] == 0
+    jump = res["jumps"][ts.jump_key(5.0, ts.BIASES)]
+    assert jump["z_shift_median"] == pytest.approx(5.0, abs=0.5)
+    assert jump["detection_per_unit"]["k"] == 3
+    assert jump["detection_per_unit_thermal"]["k"] == 3
