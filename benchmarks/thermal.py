@@ -37,6 +37,7 @@ import polars as pl
 from strapcal.audit import REGISTRY, audit_fleet, build_registry, flagged_units
 from strapcal.schemas import COEFFICIENTS, SESSIONS
 from strapcal.thermal import fit_polynomial
+from thermal_sim import rate_ci  # same intervals as the simulated benchmark
 
 SE = 2e-3  # stated standard error of one plateau calibration (m/s^2)
 
@@ -65,16 +66,6 @@ BIASES = ("b_x", "b_y", "b_z")
 TRIAD = (*BIASES, "dS_x", "dS_y", "dS_z", "theta_yz", "theta_xy", "theta_zx")
 TRIAD += ("S_nl_x", "S_nl_y", "S_nl_z")
 JUMPS: tuple[tuple[float, tuple[str, ...]], ...] = ((3.0, BIASES), (5.0, BIASES), (3.0, ("b_x",)))
-
-
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial proportion ``k / n``."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return (max(0.0, float(centre - half)), min(1.0, float(centre + half)))
 
 
 def _fleet(rng: np.random.Generator, n_units: int, n_sessions: int) -> pl.DataFrame:
@@ -121,10 +112,6 @@ def _fleet(rng: np.random.Generator, n_units: int, n_sessions: int) -> pl.DataFr
     return build_registry({"fit.acc_triad": coef}, sess)
 
 
-def _rate(k: int, n: int) -> dict[str, Any]:
-    return {"k": k, "n": n, "rate": k / n if n else float("nan"), "ci95": wilson(k, n)}
-
-
 def audit_trials(rng: np.random.Generator, n_units: int, n_sessions: int) -> dict[str, Any]:
     reg = _fleet(rng, n_units, n_sessions)
     quiet = audit_fleet(reg)
@@ -133,9 +120,9 @@ def audit_trials(rng: np.random.Generator, n_units: int, n_sessions: int) -> dic
         "units": n_units,
         "sessions": n_sessions,
         "families_per_unit": sorted(set(hist["n_families"].to_list())),
-        "false_alarm_per_unit": _rate(len(flagged_units(quiet)), n_units),
-        "flagged_rows_per_check": _rate(int(hist["flagged"].sum()), hist.height),
-        "z_beyond_2576_per_check": _rate(int((hist["z"].abs() > 2.576).sum()), hist.height),
+        "false_alarm_per_unit": rate_ci(len(flagged_units(quiet)), n_units),
+        "flagged_rows_per_check": rate_ci(int(hist["flagged"].sum()), hist.height),
+        "z_beyond_2576_per_check": rate_ci(int((hist["z"].abs() > 2.576).sum()), hist.height),
     }
     sigma = hist.select(
         "unit", "parameter", ((pl.col("value") - pl.col("reference")) / pl.col("z")).alias("sig")
@@ -156,8 +143,8 @@ def audit_trials(rng: np.random.Generator, n_units: int, n_sessions: int) -> dic
         rows = res.filter((pl.col("check") == "history") & pl.col("parameter").is_in(list(moved)))
         key = f"jump_{js:g}sigma_" + ("b_xyz" if moved == BIASES else "+".join(moved))
         out[key] = {
-            "detection_per_unit": _rate(len(flagged_units(res)), n_units),
-            "moved_rows_flagged_per_check": _rate(int(rows["flagged"].sum()), rows.height),
+            "detection_per_unit": rate_ci(len(flagged_units(res)), n_units),
+            "moved_rows_flagged_per_check": rate_ci(int(rows["flagged"].sum()), rows.height),
         }
     return out
 
@@ -221,15 +208,15 @@ def audit_thermal_trials(rng: np.random.Generator, n_units: int) -> dict[str, An
         "units": n_units,
         "temperatures_c": list(THERMAL_TEMPS),
         "families_per_unit": sorted(set(quiet["n_families"].to_list())),
-        "false_alarm_per_unit": _rate(_drifted(quiet), n_units),
-        "false_alarm_per_unit_thermal": _rate(_units_with(quiet, "thermal"), n_units),
-        "false_alarm_per_unit_history": _rate(_units_with(quiet, "history"), n_units),
+        "false_alarm_per_unit": rate_ci(_drifted(quiet), n_units),
+        "false_alarm_per_unit_thermal": rate_ci(_units_with(quiet, "thermal"), n_units),
+        "false_alarm_per_unit_history": rate_ci(_units_with(quiet, "history"), n_units),
         "thermal_z": {
             "n": int(z.size),
             "mean": float(z.mean()),
             "sd": float(z.std()),
             "median_abs": float(np.median(np.abs(z))),
-            "beyond_2576": _rate(int(np.sum(np.abs(z) > 2.576)), int(z.size)),
+            "beyond_2576": rate_ci(int(np.sum(np.abs(z) > 2.576)), int(z.size)),
         },
     }
     sigma = therm.select(
@@ -249,9 +236,9 @@ def audit_thermal_trials(rng: np.random.Generator, n_units: int) -> dict[str, An
         )
         res = audit_fleet(jumped)
         out[f"jump_{js:g}sigma_b_xyz"] = {
-            "detection_per_unit": _rate(_drifted(res), n_units),
-            "detection_per_unit_thermal": _rate(_units_with(res, "thermal"), n_units),
-            "detection_per_unit_history": _rate(_units_with(res, "history"), n_units),
+            "detection_per_unit": rate_ci(_drifted(res), n_units),
+            "detection_per_unit_thermal": rate_ci(_units_with(res, "thermal"), n_units),
+            "detection_per_unit_history": rate_ci(_units_with(res, "history"), n_units),
         }
     return out
 

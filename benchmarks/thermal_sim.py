@@ -60,10 +60,11 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+from scipy.stats import binomtest
 
 from strapcal import protocols
 from strapcal.audit import flagged_units
-from strapcal.datasets import source_hash
+from strapcal.ingest.session import session_row
 from strapcal.models import ACC_PARAMS, GYR_PARAMS
 from strapcal.pipeline.registry import StageContext, get_stage
 from strapcal.schemas import SESSIONS
@@ -80,14 +81,12 @@ BIASES = ("b_x", "b_y", "b_z")
 JUMPS: tuple[tuple[float, tuple[str, ...]], ...] = ((3.0, BIASES), (5.0, BIASES), (3.0, ("b_x",)))
 
 
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+def wilson(k: int, n: int) -> tuple[float, float]:
     """95 % Wilson score interval of a binomial proportion ``k / n``."""
     if n == 0:
         return (0.0, 1.0)
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return (max(0.0, float(centre - half)), min(1.0, float(centre + half)))
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def jump_key(sigma: float, params: Sequence[str]) -> str:
@@ -200,24 +199,10 @@ def simulate_unit(
         )
         lead = [pl.lit(truth.unit).alias("unit"), pl.lit(sid).alias("session")]
         samples.append(sim.samples.select(*lead, pl.all()))
-        meta = sim.meta
-        rows.append(
-            {
-                "unit": truth.unit,
-                "session": sid,
-                "date": meta.date,
-                "sensor_model": sensor_model or meta.sensor_model,
-                "acc_raw_unit": meta.raw_units["acc"],
-                "gyr_raw_unit": meta.raw_units["gyr"],
-                "sample_rate_hz": meta.sample_rate_hz,
-                "protocol": meta.protocol,
-                "protocol_yaml": protocols.dump(proto),
-                "temperature_setpoint_c": meta.temperature_setpoint_c,
-                "operator": meta.operator,
-                "notes": meta.notes,
-                "source_hash": source_hash(session_files(sim)),
-            }
-        )
+        row = session_row(sim.meta, protocol_yaml=protocols.dump(proto), files=session_files(sim))
+        if sensor_model:
+            row["sensor_model"] = sensor_model
+        rows.append(row)
     return (
         pl.concat(samples).sort("session", "t", maintain_order=True),
         pl.DataFrame(rows, schema=SESSIONS).sort("session"),
@@ -351,7 +336,8 @@ def thermal_summary(rows: Sequence[Mapping[str, Any]], names: Sequence[str]) -> 
     }
 
 
-def _rate(k: int, n: int) -> dict[str, Any]:
+def rate_ci(k: int, n: int) -> dict[str, Any]:
+    """``k`` of ``n`` as a rate with its 95 % Wilson interval."""
     return {"k": k, "n": n, "rate": k / n if n else float("nan"), "ci95": wilson(k, n)}
 
 
@@ -439,9 +425,9 @@ def drift_fleet(
         "history_checks": hist.height,
         "families_per_unit": sorted({int(v) for v in n_fam.to_list()}),
         "false_alarms": int(hist["flagged"].sum()),
-        "false_alarm_per_unit": _rate(len(flagged_units(quiet)), n_units),
-        "flagged_rows_per_check": _rate(int(hist["flagged"].sum()), hist.height),
-        "z_beyond_2576_per_check": _rate(int((hist["z"].abs() > 2.576).sum()), hist.height),
+        "false_alarm_per_unit": rate_ci(len(flagged_units(quiet)), n_units),
+        "flagged_rows_per_check": rate_ci(int(hist["flagged"].sum()), hist.height),
+        "z_beyond_2576_per_check": rate_ci(int((hist["z"].abs() > 2.576).sum()), hist.height),
         "quiet_audit": quiet,
         "jumps": {},
     }
@@ -461,12 +447,12 @@ def drift_fleet(
         result["jumps"][jump_key(js, moved)] = {
             "sigma": js,
             "parameters": list(moved),
-            "detection_per_unit": _rate(len(flagged_units(res)), n_units),
-            "bias_family_rejected_per_unit": _rate(
+            "detection_per_unit": rate_ci(len(flagged_units(res)), n_units),
+            "bias_family_rejected_per_unit": rate_ci(
                 int(rows.filter(pl.col("family_p_holm") <= pl.col("alpha"))["unit"].n_unique()),
                 n_units,
             ),
-            "moved_rows_flagged_per_check": _rate(int(rows["flagged"].sum()), rows.height),
+            "moved_rows_flagged_per_check": rate_ci(int(rows["flagged"].sum()), rows.height),
             "z_shift_median": float(np.median(shift["dz"].to_numpy())),
             "z_shift": shift,
             "audit": res,
@@ -528,18 +514,18 @@ def drift_fleet_thermal(
         "thermal_checks": therm.height,
         "thermal_tested": tested.height,
         "families_per_unit": sorted({int(v) for v in verdict_fam.to_list()}),
-        "false_alarm_per_unit": _rate(
+        "false_alarm_per_unit": rate_ci(
             int(quiet.group_by("unit").agg(pl.col("unit_drift").first())["unit_drift"].sum()),
             n_units,
         ),
-        "false_alarm_per_unit_thermal": _rate(_units_with(quiet, "thermal"), n_units),
-        "false_alarm_per_unit_history": _rate(_units_with(quiet, "history"), n_units),
+        "false_alarm_per_unit_thermal": rate_ci(_units_with(quiet, "thermal"), n_units),
+        "false_alarm_per_unit_history": rate_ci(_units_with(quiet, "history"), n_units),
         "thermal_z": {
             "n": int(z.size),
             "mean": float(np.mean(z)) if z.size else float("nan"),
             "sd": float(np.std(z)) if z.size else float("nan"),
             "median_abs": float(np.median(np.abs(z))) if z.size else float("nan"),
-            "beyond_2576": _rate(int(np.sum(np.abs(z) > 2.576)), int(z.size)),
+            "beyond_2576": rate_ci(int(np.sum(np.abs(z) > 2.576)), int(z.size)),
         },
         "quiet_audit": quiet,
         "jumps": {},
@@ -570,9 +556,9 @@ def drift_fleet_thermal(
         result["jumps"][jump_key(js, moved)] = {
             "sigma": js,
             "parameters": list(moved),
-            "detection_per_unit": _rate(int(drifted), n_units),
-            "detection_per_unit_thermal": _rate(_units_with(res, "thermal"), n_units),
-            "detection_per_unit_history": _rate(_units_with(res, "history"), n_units),
+            "detection_per_unit": rate_ci(int(drifted), n_units),
+            "detection_per_unit_thermal": rate_ci(_units_with(res, "thermal"), n_units),
+            "detection_per_unit_history": rate_ci(_units_with(res, "history"), n_units),
             "z_shift_median": float(np.median(shift["dz"].to_numpy())) if shift.height else None,
             "z_shift": shift,
             "audit": res,

@@ -14,22 +14,9 @@ from strapcal.fit.convex import DEFAULT_ACC_BOUNDS, fit_acc_convex, solve_scp
 from strapcal.fit.residuals import acc_norm_jacobian, acc_norm_residual
 from strapcal.fit.triad import fit_acc_triad
 from strapcal.models import ACC_PARAMS, acc_inverse
+from test_convex import SNL, TRUTH, G, _eighteen  # the same 18-position schedule and truth
 
-G = 9.80665
-SNL = ("S_nl_x", "S_nl_y", "S_nl_z")
-TRUTH = np.r_[1.5e-3, -2e-3, 8e-4, 0.08, -0.05, 0.12, 0.01, -0.02, 0.005, 0, 0, 0]
 DS_X = 6  # index of dS_x; truth 0.01, bound 0.0095 is about 7 standard errors inside it
-
-
-def _eighteen() -> np.ndarray:
-    d = [np.eye(3)[i] * s for i in range(3) for s in (1, -1)]
-    for i, j in ((0, 1), (1, 2), (0, 2)):
-        for si in (1, -1):
-            for sj in (1, -1):
-                v = np.zeros(3)
-                v[i], v[j] = si, sj
-                d.append(v / np.sqrt(2))
-    return np.array(d) * G
 
 
 def _data(seed: int) -> np.ndarray:

@@ -17,7 +17,7 @@ import polars as pl
 import pytest
 
 from strapcal import protocols
-from strapcal.datasets import source_hash
+from strapcal.ingest.session import session_row
 from strapcal.models import ACC_PARAMS
 from strapcal.pipeline.registry import StageContext, get_stage
 from strapcal.schemas import SESSIONS
@@ -57,22 +57,7 @@ def _session(truth: UnitTruth) -> tuple[pl.DataFrame, pl.DataFrame]:
     samples = sim.samples.select(
         pl.lit(UNIT).alias("unit"), pl.lit(SESSION).alias("session"), pl.all()
     )
-    meta = sim.meta
-    row = {
-        "unit": UNIT,
-        "session": SESSION,
-        "date": meta.date,
-        "sensor_model": meta.sensor_model,
-        "acc_raw_unit": meta.raw_units["acc"],
-        "gyr_raw_unit": meta.raw_units["gyr"],
-        "sample_rate_hz": meta.sample_rate_hz,
-        "protocol": meta.protocol,
-        "protocol_yaml": protocols.dump(proto),
-        "temperature_setpoint_c": meta.temperature_setpoint_c,
-        "operator": meta.operator,
-        "notes": meta.notes,
-        "source_hash": source_hash(session_files(sim)),
-    }
+    row = session_row(sim.meta, protocol_yaml=protocols.dump(proto), files=session_files(sim))
     return samples, pl.DataFrame([row], schema=SESSIONS)
 
 
