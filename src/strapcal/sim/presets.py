@@ -40,21 +40,61 @@ Temperature model (all presets): every triad parameter ``p`` varies as
 ``p(T) = p + c1 (T - T_ref) + c2 (T - T_ref)^2`` with ``T_ref = 25 C`` and, for the biases, a
 heating-versus-cooling hysteresis offset ``h * s(t)`` where ``s`` is a play operator in
 ``[-1, 1]`` that moves by ``dT / hysteresis_span_c`` and keeps its value on plateaus.
+
+Long-correlation noise (all presets: off): for each sensor a bias instability ``B`` with a
+correlation time ``T`` (``*_bias_instability``, ``*_bias_instability_tau_s``) and a random walk
+``K`` (``*_random_walk``), added per axis to the white band-limited noise (see
+:mod:`strapcal.sim.session`). ``K`` follows IEEE Std 952/1554: the Allan deviation on its +1/2
+slope is ``K sqrt(tau / 3)`` (acc: m/s^2/sqrt(s), rate random walk of the gyro:
+deg/s/sqrt(s)). ``B`` is the level of the Allan deviation floor itself (m/s^2, deg/s), i.e.
+``sigma_min``; the IEEE bias-instability coefficient that
+:func:`strapcal.report.noise.allan_deviation` reads off a curve is ``sigma_min / 0.664``, so a
+preset ``B`` is reported as about ``B / 0.664``. The floor is modelled by three first-order
+Gauss-Markov processes at ``T / 10``, ``T`` and ``10 T``; their Allan deviation is within 10 % of
+``B`` for ``0.1 T <= tau <= 35 T`` and within 20 % for ``0.065 T <= tau <= 50 T``.
 """
 
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
 from strapcal.errors import ConfigError
 from strapcal.models import G0
 
-__all__ = ["PRESETS", "Preset", "get_preset", "preset_names"]
+__all__ = ["DRIFT_FIELDS", "PRESETS", "Preset", "check_drift_fields", "get_preset", "preset_names"]
 
 Vec3 = tuple[float, float, float]
 Vec12 = tuple[float, ...]
+
+#: The long-correlation noise fields shared by :class:`Preset` and
+#: :class:`strapcal.sim.UnitTruth`: name -> (default, unit, strictly positive).
+DRIFT_FIELDS: dict[str, tuple[float, str, bool]] = {
+    "acc_bias_instability": (0.0, "m/s^2", False),
+    "acc_bias_instability_tau_s": (100.0, "s", True),
+    "acc_random_walk": (0.0, "m/s^2/sqrt(s)", False),
+    "gyr_bias_instability": (0.0, "deg/s", False),
+    "gyr_bias_instability_tau_s": (100.0, "s", True),
+    "gyr_random_walk": (0.0, "deg/s/sqrt(s)", False),
+}
+
+
+def check_drift_fields(where: str, obj: object) -> None:
+    """Raise :class:`ConfigError` naming the first invalid :data:`DRIFT_FIELDS` value of ``obj``.
+
+    ``where`` names the owner in the message (e.g. ``preset 'paper'``).
+    """
+    for name, (_, unit, positive) in DRIFT_FIELDS.items():
+        value = getattr(obj, name)
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        ok = ok and math.isfinite(value) and (value > 0 if positive else value >= 0)
+        if not ok:
+            need = "> 0" if positive else ">= 0"
+            raise ConfigError(
+                f"{where}: {name} must be a finite number {need} (in {unit}), got {value!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -98,6 +138,12 @@ class Preset:
         Reference temperature of the temperature polynomials.
     sample_rate_hz
         Default sample rate of simulated sessions.
+    acc_bias_instability, acc_bias_instability_tau_s, acc_random_walk
+        Accelerometer long-correlation noise (module docstring): Allan deviation floor ``B``
+        (m/s^2), its correlation time ``T`` (s) and the random walk ``K`` (m/s^2/sqrt(s)).
+        0 (the default) for none.
+    gyr_bias_instability, gyr_bias_instability_tau_s, gyr_random_walk
+        Same for the gyros (deg/s, s, deg/s/sqrt(s)).
     """
 
     name: str
@@ -134,6 +180,15 @@ class Preset:
     temp_quant_c: float = 0.01
     t_ref_c: float = 25.0
     sample_rate_hz: float = 200.0
+    acc_bias_instability: float = 0.0
+    acc_bias_instability_tau_s: float = 100.0
+    acc_random_walk: float = 0.0
+    gyr_bias_instability: float = 0.0
+    gyr_bias_instability_tau_s: float = 100.0
+    gyr_random_walk: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_drift_fields(f"preset {self.name!r}", self)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (lists for tuples), used for truth files and cache keys."""

@@ -38,7 +38,19 @@ low-pass of order ``noise_filter_order`` at the sensor bandwidth (``scipy.signal
 ``sosfilt``, with a discarded warm-up of ``10 / B`` s). Its DC gain is 1, so the PSD below the
 bandwidth equals the density ``N``; order 1 (default) is the single-pole output filter of the
 ADXL202 / ADXRS150 (noise-equivalent bandwidth ``pi B / 2``). When ``B >= 0.45 fs`` the noise
-is left white. Raw outputs are the per-axis affine conversion (Eq. 9, 16)
+is left white. (With this one-sided density the Allan deviation of the white part is
+``N / sqrt(2 tau)``.) Long-correlation noise of the unit (:class:`strapcal.sim.Preset`), per axis
+and with the white noise: a random walk, the cumulative sum of ``N(0, K^2 / fs)`` increments
+(starting from zero; Allan deviation ``K sqrt(tau / 3)``), and a bias instability, the sum of
+three first-order Gauss-Markov processes with time constants ``T / 10``, ``T``, ``10 T``, each of
+stationary standard deviation ``B / 0.6973`` and drawn from its stationary distribution at the
+first sample (exact discretisation ``x_k = phi x_(k-1) + sigma sqrt(1 - phi^2) w_k``,
+``phi = exp(-1 / (fs T_i))``). Their summed Allan deviation approximates a flicker floor: within
+10 % of ``B`` for ``0.1 T <= tau <= 35 T`` (within 20 % for ``0.065 T <= tau <= 50 T``); below it
+rises as ``sqrt(tau)``, above it falls as ``1 / sqrt(tau)``. The level ``0.6973`` maximises the
+10 % range (the Allan variance of a unit Gauss-Markov process is
+``(2u - 3 + 4 e^-u - e^-2u) / u^2`` at ``u = tau / T_i``). Raw outputs are the per-axis affine
+conversion (Eq. 9, 16)
 ``D = S_f F_o / g0 + b``, ``V = S_f w_o + b``, then quantised to the preset's step and clipped at
 the output rails.
 
@@ -51,6 +63,15 @@ session), else the session temperature. The unit follows it with a first-order l
 parameters vary as polynomials in ``T - T_ref``; biases also carry a heating-versus-cooling
 hysteresis (a play operator in ``[-1, 1]`` moving by ``dT / hysteresis_span_c``). The ``temp_c``
 channel is the unit temperature plus noise, quantised.
+
+Random streams
+--------------
+A session's streams are children of ``SeedSequence([seed, stable_int(unit),
+stable_int(session)])``: 0 mount errors, 1 poses, 2 accelerometer white noise, 3 gyro white
+noise, 4 temperature channel, 5 timing, and 6/7 accelerometer bias instability / random walk,
+8/9 gyro bias instability / random walk. Children 6-9 are only used for a term that is
+non-zero, so a unit without long-correlation noise draws exactly the numbers it drew before those
+terms existed, and switching one term on leaves every other term's samples unchanged.
 
 Timing
 ------
@@ -531,6 +552,58 @@ def _band_noise(
     return np.asarray(sosfilt(sos, white, axis=0)[warm:], dtype=np.float64)
 
 
+#: Time constants of the bias-instability Gauss-Markov terms, in units of the correlation time.
+_BI_TAU_FACTORS = (0.1, 1.0, 10.0)
+#: Allan deviation floor of the sum of those terms, per unit stationary standard deviation.
+_BI_LEVEL = 0.6973
+#: Children of the session SeedSequence used by the long-correlation noise (module docstring).
+DRIFT_STREAMS = {"acc": (6, 7), "gyr": (8, 9)}
+
+
+def _child(seq: np.random.SeedSequence, k: int) -> np.random.SeedSequence:
+    """Child ``k`` of ``seq``, the same as ``seq.spawn(k + 1)[k]`` on a fresh ``seq``."""
+    return np.random.SeedSequence(
+        seq.entropy, spawn_key=(*seq.spawn_key, k), pool_size=seq.pool_size
+    )
+
+
+def _drift_noise(
+    streams: tuple[np.random.SeedSequence, np.random.SeedSequence],
+    n: int,
+    fs: float,
+    *,
+    bias_instability: float,
+    tau_s: float,
+    random_walk: float,
+) -> Array | None:
+    """(n, 3) bias instability + random walk (module docstring), ``None`` when both are 0.
+
+    ``streams`` seeds the bias instability and the random walk; a term that is 0 creates no
+    generator and draws nothing.
+    """
+    if bias_instability <= 0.0 and random_walk <= 0.0:
+        return None
+    out = np.zeros((n, 3))
+    dt = 1.0 / fs
+    if bias_instability > 0.0:
+        from scipy.signal import lfilter
+
+        rng = np.random.default_rng(streams[0])
+        sigma = bias_instability / _BI_LEVEL
+        for factor in _BI_TAU_FACTORS:
+            tc = factor * tau_s
+            phi = math.exp(-dt / tc)
+            gain = sigma * math.sqrt(-math.expm1(-2.0 * dt / tc))
+            x_prev = rng.standard_normal(3) * sigma  # stationary start
+            w = rng.standard_normal((n, 3))
+            x, _ = lfilter([gain], [1.0, -phi], w, axis=0, zi=(phi * x_prev)[None, :])
+            out += x
+    if random_walk > 0.0:
+        rng = np.random.default_rng(streams[1])
+        out += np.cumsum(rng.standard_normal((n, 3)) * (random_walk * math.sqrt(dt)), axis=0)
+    return out
+
+
 def _play(temp: Array, t: Array, span: float) -> Array:
     """Play-operator hysteresis state in [-1, 1] of the temperature history (1 s grid)."""
     grid = np.arange(t[0], t[-1] + 1.0, 1.0)
@@ -678,9 +751,8 @@ def simulate_session(
     if not (math.isfinite(fs) and fs > 0):
         raise ConfigError(f"sample_rate_hz must be > 0, got {sample_rate_hz!r}")
     ambient = float(temperature_c) if temperature_c is not None else opts.ambient_c
-    streams = np.random.SeedSequence(
-        [int(seed), stable_int(truth.unit), stable_int(session)]
-    ).spawn(6)
+    seq = np.random.SeedSequence([int(seed), stable_int(truth.unit), stable_int(session)])
+    streams = seq.spawn(6)
     rng_mount, rng_pose, rng_acc, rng_gyr, rng_temp, rng_time = (
         np.random.default_rng(s) for s in streams
     )
@@ -751,6 +823,35 @@ def simulate_session(
         w_o = w_o + _band_noise(
             rng_gyr, n, truth.gyr_noise_density, truth.gyr_bandwidth_hz, fs, order
         )
+        for sensor, level, tau_s, walk in (
+            (
+                "acc",
+                truth.acc_bias_instability,
+                truth.acc_bias_instability_tau_s,
+                truth.acc_random_walk,
+            ),
+            (
+                "gyr",
+                truth.gyr_bias_instability,
+                truth.gyr_bias_instability_tau_s,
+                truth.gyr_random_walk,
+            ),
+        ):
+            i_bi, i_rw = DRIFT_STREAMS[sensor]
+            drift = _drift_noise(
+                (_child(seq, i_bi), _child(seq, i_rw)),
+                n,
+                fs,
+                bias_instability=level,
+                tau_s=tau_s,
+                random_walk=walk,
+            )
+            if drift is None:
+                continue
+            if sensor == "acc":
+                f_o = f_o + drift
+            else:
+                w_o = w_o + drift
     acc_raw = np.asarray(truth.acc_sf)[None, :] * f_o / G0 + np.asarray(truth.acc_braw)  # Eq. (9)
     gyr_raw = np.asarray(truth.gyr_sf)[None, :] * w_o + np.asarray(truth.gyr_braw)  # Eq. (16)
     temp_meas = temp.copy()

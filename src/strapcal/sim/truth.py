@@ -10,22 +10,30 @@ A unit's truth (:class:`UnitTruth`) has two layers, as in the reference paper:
 A fit that converts raw data with another per-axis conversion (the nominal datasheet one, or its
 own per-axis estimates) sees exactly equivalent triad parameters: :func:`equivalent_triad` gives
 them, and :func:`truth_coefficients` reports either form.
+
+Serialisation: :meth:`UnitTruth.to_dict` leaves out the long-correlation noise fields
+(:data:`strapcal.sim.presets.DRIFT_FIELDS`) when the unit has none, so a truth without them is
+written exactly as before those fields existed; :meth:`UnitTruth.from_dict` reads either form
+(missing fields take their defaults, i.e. no long-correlation noise).
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import asdict, dataclass
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 import numpy as np
 import polars as pl
 from numpy.typing import NDArray
 
+from strapcal.errors import ConfigError
 from strapcal.models import ACC_PARAMS, ACC_UOM, G0, GYR_PARAMS, GYR_UOM
 from strapcal.schemas import AXES, COEFFICIENTS
 from strapcal.sensors import get_sensor_model
-from strapcal.sim.presets import Preset
+from strapcal.sim.presets import DRIFT_FIELDS, Preset, check_drift_fields
 
 __all__ = [
     "UnitTruth",
@@ -57,6 +65,8 @@ class UnitTruth:
     are the linear/quadratic temperature coefficients of each triad parameter in
     ``(T - t_ref_c)``; ``*_hyst`` the bias hysteresis amplitudes; ``gyr_g_sens`` the 3x3 gyro
     g-sensitivity matrix (deg/s per g, row-major) acting on the platform-frame specific force.
+    The last six fields are the long-correlation noise of :class:`strapcal.sim.Preset` (bias
+    instability floor, its correlation time and random walk per sensor; 0 for none).
     """
 
     unit: str
@@ -92,15 +102,70 @@ class UnitTruth:
     t_ref_c: float
     sample_rate_hz: float
     seed: int
+    acc_bias_instability: float = 0.0
+    acc_bias_instability_tau_s: float = 100.0
+    acc_random_walk: float = 0.0
+    gyr_bias_instability: float = 0.0
+    gyr_bias_instability_tau_s: float = 100.0
+    gyr_random_walk: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_drift_fields(f"unit truth {self.unit!r}", self)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form (lists for tuples; infinite rails as ``None``)."""
+        """Plain-JSON form (lists for tuples; infinite rails as ``None``).
+
+        The long-correlation noise fields are left out when :attr:`drift` is false (the form
+        written before they existed)."""
         out: dict[str, Any] = {}
         for key, value in asdict(self).items():
+            if key in DRIFT_FIELDS and not self.drift:
+                continue
             if isinstance(value, tuple):
                 value = [None if isinstance(v, float) and not np.isfinite(v) else v for v in value]
             out[key] = value
         return out
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any], *, where: str = "unit truth") -> UnitTruth:
+        """The truth written by :meth:`to_dict` (also without the long-correlation fields).
+
+        ``where`` names the source in error messages (e.g. the truth file and its key).
+
+        Raises
+        ------
+        ConfigError
+            A field is missing, unknown or of the wrong type.
+        """
+        if not isinstance(doc, Mapping):
+            raise ConfigError(f"{where}: expected a mapping of truth fields, got {doc!r}")
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(doc) - set(known))
+        if unknown:
+            raise ConfigError(f"{where}: unknown field(s) {', '.join(map(str, unknown))}")
+        missing = [k for k in known if k not in doc and k not in DRIFT_FIELDS]
+        if missing:
+            raise ConfigError(f"{where}: missing field(s) {', '.join(missing)}")
+        values: dict[str, Any] = {}
+        for name, value in doc.items():
+            try:
+                values[name] = _from_json(name, value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{where}: field {name} has an invalid value {value!r}") from None
+        return cls(**values)
+
+    @property
+    def drift(self) -> bool:
+        """Whether any bias instability or random walk is non-zero."""
+        return any(
+            v != 0.0
+            for v in (
+                self.acc_bias_instability,
+                self.acc_random_walk,
+                self.gyr_bias_instability,
+                self.gyr_random_walk,
+            )
+        )
 
     @property
     def thermal(self) -> bool:
@@ -116,6 +181,39 @@ class UnitTruth:
                 *self.gyr_hyst,
             )
         )
+
+
+_STR_FIELDS = ("unit", "preset", "sensor_model", "acc_raw_unit", "gyr_raw_unit")
+_RAILS = ("acc_rails", "gyr_rails")
+
+
+def _from_json(name: str, value: Any) -> Any:
+    """One field of :meth:`UnitTruth.from_dict` back to its Python type."""
+    if name in _STR_FIELDS:
+        if not isinstance(value, str):
+            raise TypeError(name)
+        return value
+    if name == "seed":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError(name)
+        return value
+    if isinstance(value, list | tuple):
+        if name in _RAILS:
+            if len(value) != 2:
+                raise ValueError(name)
+            low, high = value
+            return (
+                -math.inf if low is None else _num(low),
+                math.inf if high is None else _num(high),
+            )
+        return tuple(_num(v) for v in value)
+    return _num(value)
+
+
+def _num(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(value)
+    return float(value)
 
 
 def _draw(rng: np.random.Generator, mean: tuple[float, ...], sd: tuple[float, ...]) -> Array:
@@ -209,6 +307,7 @@ def draw_unit(preset: Preset, *, unit: str, seed: int) -> UnitTruth:
         t_ref_c=preset.t_ref_c,
         sample_rate_hz=preset.sample_rate_hz,
         seed=int(seed),
+        **{name: getattr(preset, name) for name in DRIFT_FIELDS},
     )
 
 
