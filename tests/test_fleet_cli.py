@@ -299,3 +299,18 @@ def test_contradicting_registry_rows_are_refused_naming_both_sources(
     assert "fleet_report" in report.executed
     # the per-unit stages were reused from the cache, nothing of them recomputed
     assert not [i for i in report.executed if "@" in i]
+
+
+def test_audit_with_nothing_to_compare_says_so(tmp_path: Path) -> None:
+    """One unit calibrated once (the example project): no history, no limits, no fleet."""
+    root = tmp_path / "example"
+    api.init_project(path=root, example=True)
+    assert api.run(project=root, jobs=1, quiet=True).ok
+    res = _cli("audit", "--project", str(root))
+    assert res.exit_code == 0, res.output
+    assert res.stdout.startswith("nothing to audit: no coefficient has earlier sessions")
+    assert "1 unit(s), at most 1 calibration(s) of any coefficient" in res.stdout
+    res = _cli("audit", "--flagged", "--project", str(root))
+    assert res.exit_code == 0 and res.stdout.strip() == "no unit flagged"
+    res = _cli("audit", "--json", "--project", str(root))
+    assert res.exit_code == 0 and json.loads(res.stdout) == []

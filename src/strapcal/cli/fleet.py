@@ -243,6 +243,19 @@ def audit_cmd(
     if as_json:
         _print_frame(result, True)
         return
+    if result.height == 0:
+        n_units = reg["unit"].n_unique()
+        by = ["unit", "sensor", "method", "parameter"]
+        most = int(reg.group_by(by).len()["len"].max() or 0)  # type: ignore[arg-type]
+        print(
+            "no unit flagged"
+            if flagged_only
+            else "nothing to audit: no coefficient has earlier sessions, an absolute limit or a "
+            f"fleet of 5 or more units to compare with (registry: {n_units} unit(s), at most "
+            f"{most} calibration(s) of any coefficient); calibrate units again to build their "
+            "history"
+        )
+        return
     _print_frame(verdicts.drop("families"), False)
     _print_frame(result.select([c for c in _AUDIT_TABLE_COLUMNS if c in result.columns]), False)
 
