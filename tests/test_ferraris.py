@@ -9,40 +9,16 @@ import numpy as np
 import polars as pl
 import pytest
 
+from bench_modules import load_benchmark
 from strapcal.errors import FitError
 from strapcal.fit.ferraris import FERRARIS_POSES, fit_ferraris
-from strapcal.models import acc_forward, acc_inverse, gyr_forward, gyr_inverse
+from strapcal.models import acc_forward, acc_inverse, gyr_forward
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "imucal_ferraris_session"
-P_ACC = np.r_[2e-3, -1e-3, 1.5e-3, 0.15, -0.1, 0.2, 0.02, -0.01, 0.015, 0, 0, 0]
-Q_GYR = np.r_[3e-3, -2e-3, 1e-3, 2e-3, -1e-3, 4e-3, 0.8, -0.5, 0.3, 0.03, -0.02, 0.01]
-
-
-def simulate(seed: int, *, fs: float = 100.0, sd_a: float = 0.02, sd_g: float = 0.1):
-    """Six +-g poses (box = platform frame) and three -360 deg turns about x, y, z."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed))
-    g = 9.81
-    fa, fg, sections, i = [], [], {}, 0
-    n_s = int(3 * fs)
-    for k, label in enumerate(FERRARIS_POSES):
-        up = np.zeros(3)
-        up[k // 2] = g if label.endswith("_p") else -g
-        fa.append(np.tile(up, (n_s, 1)))
-        fg.append(np.zeros((n_s, 3)))
-        sections[label] = (i, i + n_s)
-        i += n_s
-    n_r = int(4 * fs)
-    for k, label in enumerate(("x_rot", "y_rot", "z_rot")):
-        w = np.zeros(3)
-        w[k] = -360.0 / (n_r / fs)
-        fg.append(np.tile(w, (n_r, 1)))
-        fa.append(np.tile(np.eye(3)[k] * g, (n_r, 1)))  # gravity along the spin axis
-        sections[label] = (i, i + n_r)
-        i += n_r
-    f_p, w_p = np.vstack(fa), np.vstack(fg)
-    acc = acc_inverse(P_ACC, f_p) + rng.normal(scale=sd_a, size=f_p.shape)
-    gyr = gyr_inverse(Q_GYR, w_p) + rng.normal(scale=sd_g, size=w_p.shape)
-    return acc, gyr, sections, fs
+#: The idealised Ferraris session of the imucal comparison: six +-g poses (box = platform frame)
+#: and three -360 deg turns about x, y, z, with white noise.
+_ic = load_benchmark("imucal_compare")
+P_ACC, Q_GYR, simulate = _ic.P_ACC, _ic.Q_GYR, _ic.simulate
 
 
 def test_simulated_ferraris_recovers_truth() -> None:

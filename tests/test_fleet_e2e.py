@@ -7,19 +7,18 @@ fits -> temperature model -> unit reports -> registry -> audit -> fleet report.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import polars as pl
 import pytest
 import yaml
 
+from bench_modules import load_benchmark
 from strapcal import api
 from strapcal.models import ACC_PARAMS, GYR_PARAMS
 from strapcal.sim import draw_unit, get_preset
@@ -96,16 +95,6 @@ def _files(root: Path) -> dict[str, bytes]:
     return out
 
 
-def _load_bench() -> ModuleType:
-    path = REPO / "benchmarks" / "thermal_sim.py"
-    spec = importlib.util.spec_from_file_location("strapcal_bench_thermal_sim", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     root = _write_project(tmp_path_factory.mktemp("fleet") / "processes")
@@ -155,7 +144,7 @@ def test_fleet_thermal_slopes_match_the_simulated_units(
     # (a constant: that intercept too); the stated se covers the quadratic's residual (the
     # covariance is inflated by chi2/dof).
     root, _ = fleet
-    ts = _load_bench()
+    ts = load_benchmark("thermal_sim")
     mean_dt2 = (20.0**2 + 0.0 + 20.0**2) / 3.0
     z: dict[str, list[float]] = {"acc": [], "gyr": []}
     for u in UNITS:

@@ -7,31 +7,16 @@ nominal per-axis conversion the fit uses (see the benchmark's docstring).
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-from types import ModuleType
-
 import numpy as np
 import polars as pl
 import pytest
 
+from bench_modules import load_benchmark
 from strapcal.audit import flagged_units
 from strapcal.errors import InputError
 from strapcal.models import ACC_PARAMS, GYR_PARAMS
 
-
-def _load() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "thermal_sim.py"
-    spec = importlib.util.spec_from_file_location("strapcal_bench_thermal_sim", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ts = _load()
+ts = load_benchmark("thermal_sim")
 
 
 @pytest.fixture(scope="module")
