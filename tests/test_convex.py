@@ -5,32 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench_modules import load_benchmark
 from strapcal.errors import ConfigError
 from strapcal.fit.convex import compiled_problem_count, fit_acc_convex
 from strapcal.fit.triad import fit_acc_triad
 from strapcal.models import acc_inverse
 
-G = 9.80665
-SNL = ("S_nl_x", "S_nl_y", "S_nl_z")
-
-
-def _eighteen() -> np.ndarray:
-    d = [np.eye(3)[i] * s for i in range(3) for s in (1, -1)]
-    for i, j in ((0, 1), (1, 2), (0, 2)):
-        for si in (1, -1):
-            for sj in (1, -1):
-                v = np.zeros(3)
-                v[i], v[j] = si, sj
-                d.append(v / np.sqrt(2))
-    return np.array(d) * G
-
-
-TRUTH = np.r_[1.5e-3, -2e-3, 8e-4, 0.08, -0.05, 0.12, 0.01, -0.02, 0.005, 0, 0, 0]
-
-
-def _data(seed: int, truth: np.ndarray = TRUTH, sd: float = 2e-3) -> np.ndarray:
-    rng = np.random.default_rng(np.random.SeedSequence(seed))
-    return acc_inverse(truth, _eighteen()) + rng.normal(scale=sd, size=(18, 3))
+#: The benchmark's 18-position schedule, truth and noisy segment means.
+_bc = load_benchmark("convex")
+G, SNL, TRUTH = _bc.G0, _bc.SNL, _bc.TRUTH
+_eighteen, _data = _bc.eighteen, _bc.data
 
 
 def test_box_without_active_bounds_equals_triad_lm() -> None:

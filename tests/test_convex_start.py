@@ -10,18 +10,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench_modules import load_benchmark
 from strapcal.fit.convex import DEFAULT_ACC_BOUNDS, fit_acc_convex, solve_scp
 from strapcal.fit.residuals import acc_norm_jacobian, acc_norm_residual
 from strapcal.fit.triad import fit_acc_triad
-from strapcal.models import ACC_PARAMS, acc_inverse
-from test_convex import SNL, TRUTH, G, _eighteen  # the same 18-position schedule and truth
+from strapcal.models import ACC_PARAMS
+
+#: The benchmark's 18-position schedule, truth and noisy segment means.
+_bc = load_benchmark("convex")
+G, SNL, TRUTH, _data = _bc.G0, _bc.SNL, _bc.TRUTH, _bc.data
 
 DS_X = 6  # index of dS_x; truth 0.01, bound 0.0095 is about 7 standard errors inside it
-
-
-def _data(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(np.random.SeedSequence(seed))
-    return acc_inverse(TRUTH, _eighteen()) + rng.normal(scale=2e-3, size=(18, 3))
 
 
 def test_no_active_bound_is_verified_by_one_convex_step() -> None:
