@@ -6,7 +6,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from strapcal.errors import ConfigError
+from strapcal.errors import ConfigError, FitError
 from strapcal.models import ACC_PARAMS, G0, GYR_PARAMS
 from strapcal.pipeline.registry import StageContext, get_stage
 from strapcal.schemas import COEFFICIENTS, check_frame
@@ -17,6 +17,7 @@ from strapcal.stages._common import (
     example_tables,
     select_sessions,
     session_conversion,
+    session_means,
     usable_segments,
 )
 from strapcal.stages.triad import (
@@ -235,3 +236,21 @@ def test_vector_gyro_fit_takes_the_accelerometer_session_nearest_in_temperature(
     near_cold = _acc_params_for(acc, "u1", "eighteen_rate-T5", 6.0)
     assert near_hot is not None and near_cold is not None
     assert near_hot[0][b_x] == 0.3 and near_cold[0][b_x] == 0.1
+
+
+@pytest.mark.parametrize(
+    ("sensor", "stage", "what"),
+    [("acc", "fit.acc_triad", "static segment"), ("gyr", "fit.gyr_triad", "rate plateau")],
+)
+def test_session_means_of_a_session_with_nothing_usable_name_stage_and_session(
+    sensor: str, stage: str, what: str
+) -> None:
+    segs, sessions = example_tables("static" if sensor == "acc" else "rate")
+    row = sessions.row(0, named=True)
+    seg, means = session_means(stage, segs, row, sensor=sensor, axis=None)
+    assert seg.height == means.value.shape[0] > 0
+    rejected = segs.with_columns(rejected=pl.lit("short"))
+    with pytest.raises(
+        FitError, match=rf"^{stage}: session '{row['session']}' has no accepted {what}$"
+    ):
+        session_means(stage, rejected, row, sensor=sensor, axis=None)

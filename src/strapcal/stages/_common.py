@@ -16,7 +16,7 @@ from typing import Any, Literal
 import numpy as np
 import polars as pl
 
-from strapcal.errors import ConfigError
+from strapcal.errors import ConfigError, FitError
 from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext
 from strapcal.schemas import ACC, AXES, GYR, SEGMENTS, SESSIONS
@@ -34,6 +34,7 @@ __all__ = [
     "segment_means",
     "select_sessions",
     "session_conversion",
+    "session_means",
     "session_names",
     "usable_segments",
 ]
@@ -159,6 +160,24 @@ def converted_means(
     return ConvertedMeans(
         raw=raw, raw_se=raw_se, value=value, sigma=sigma, offset=offset, scale=scale, source=source
     )
+
+
+def session_means(
+    stage: str,
+    segments: pl.DataFrame,
+    session_row: dict[str, Any],
+    *,
+    sensor: Literal["acc", "gyr"],
+    axis: pl.DataFrame | None,
+) -> tuple[pl.DataFrame, ConvertedMeans]:
+    """The usable segments of one session (static poses for ``acc``, rate plateaus for
+    ``gyr``) and their converted means; :class:`FitError` naming ``stage`` when there is none."""
+    kind = "static" if sensor == "acc" else "rate"
+    seg = usable_segments(segments.filter(pl.col("session") == session_row["session"]), kind)
+    if seg.height == 0:
+        what = "static segment" if kind == "static" else "rate plateau"
+        raise FitError(f"{stage}: session {session_row['session']!r} has no accepted {what}")
+    return seg, converted_means(seg, sensor=sensor, session_row=session_row, axis=axis)
 
 
 def mean_temp(seg: pl.DataFrame) -> float | None:

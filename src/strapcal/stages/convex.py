@@ -21,22 +21,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import polars as pl
 
-from strapcal.errors import ConfigError, FitError
+from strapcal.errors import ConfigError
 from strapcal.fit.convex import CONSTRAINTS
 from strapcal.models import ACC_PARAMS, G0
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
 from strapcal.stages._common import (
     concat_or_empty,
-    converted_means,
     example_tables,
     mean_temp,
     optional_table,
     select_sessions,
-    usable_segments,
+    session_means,
 )
 
 __all__ = ["EXAMPLES", "AccConvexParams", "acc_convex"]
@@ -115,6 +113,7 @@ class AccConvexParams:
         "strapcal.fit.ellipsoid",
         "strapcal.fit.residuals",
         "strapcal.fit.triad",
+        "strapcal.fit.uncertainty",
         "strapcal.models",
         "strapcal.segment.select",
         "strapcal.stages._common",
@@ -125,6 +124,7 @@ def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataF
     from strapcal.fit.convex import fit_acc_convex
     from strapcal.fit.ellipsoid import fit_ellipsoid
     from strapcal.fit.triad import fit_acc_triad
+    from strapcal.fit.uncertainty import norm_sigma
 
     unit = ctx.unit or ""
     segments = ctx.table("segments")
@@ -134,13 +134,9 @@ def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataF
     cons: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
         session = row["session"]
-        seg = usable_segments(segments.filter(pl.col("session") == session), "static")
-        if seg.height == 0:
-            raise FitError(f"fit.acc_convex: session {session!r} has no accepted static segment")
-        acc = converted_means(seg, sensor="acc", session_row=row, axis=axis_t)
+        seg, acc = session_means("fit.acc_convex", segments, row, sensor="acc", axis=axis_t)
         f_o, sigma3 = acc.value, acc.sigma  # Eq. (10)
-        u = f_o / np.linalg.norm(f_o, axis=1, keepdims=True)
-        sig_n = np.sqrt(np.sum((u * sigma3) ** 2, axis=1))  # se of each norm
+        sig_n = norm_sigma(f_o, sigma3)  # se of each norm
         temp_c = mean_temp(seg)
         fixed: tuple[str, ...] = ()
         for method in params.methods:

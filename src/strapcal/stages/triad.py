@@ -39,8 +39,8 @@ from strapcal.stages._common import (
     mean_temp,
     optional_table,
     select_sessions,
+    session_means,
     session_names,
-    usable_segments,
 )
 
 __all__ = [
@@ -209,12 +209,7 @@ def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFra
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
-        seg = usable_segments(segments.filter(pl.col("session") == row["session"]), "static")
-        if seg.height == 0:
-            raise FitError(
-                f"fit.acc_triad: session {row['session']!r} has no accepted static segment"
-            )
-        acc = converted_means(seg, sensor="acc", session_row=row, axis=axis_t)
+        seg, acc = session_means("fit.acc_triad", segments, row, sensor="acc", axis=axis_t)
         f_o, sigma = acc.value, acc.sigma  # Eq. (10)
         g_dir = seg.select(["cmd_gx", "cmd_gy", "cmd_gz"]).to_numpy().astype(np.float64)
         g_dir_arg = g_dir if np.all(np.isfinite(g_dir)) else None
@@ -284,12 +279,7 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
-        seg = usable_segments(segments.filter(pl.col("session") == row["session"]), "rate")
-        if seg.height == 0:
-            raise FitError(
-                f"fit.gyr_triad: session {row['session']!r} has no accepted rate plateau"
-            )
-        gyr = converted_means(seg, sensor="gyr", session_row=row, axis=axis_t)
+        seg, gyr = session_means("fit.gyr_triad", segments, row, sensor="gyr", axis=axis_t)
         w_o, sigma = gyr.value, gyr.sigma  # Eq. (17)
         w_ref = seg.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
         if not np.all(np.isfinite(w_ref)):
