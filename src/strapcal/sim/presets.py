@@ -58,26 +58,65 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from strapcal.errors import ConfigError
 from strapcal.models import G0
 
-__all__ = ["DRIFT_FIELDS", "PRESETS", "Preset", "check_drift_fields", "get_preset", "preset_names"]
+__all__ = [
+    "DRIFT_FIELDS",
+    "PRESETS",
+    "DriftNoise",
+    "Preset",
+    "check_drift_fields",
+    "get_preset",
+    "preset_names",
+]
 
 Vec3 = tuple[float, float, float]
 Vec12 = tuple[float, ...]
 
-#: The long-correlation noise fields shared by :class:`Preset` and
-#: :class:`strapcal.sim.UnitTruth`: name -> (default, unit, strictly positive).
+
+@dataclass(frozen=True, kw_only=True)
+class DriftNoise:
+    """Long-correlation noise of both sensors (module docstring), shared by :class:`Preset` and
+    :class:`strapcal.sim.UnitTruth`; all zero (the default): none."""
+
+    acc_bias_instability: float = 0.0
+    acc_bias_instability_tau_s: float = 100.0
+    acc_random_walk: float = 0.0
+    gyr_bias_instability: float = 0.0
+    gyr_bias_instability_tau_s: float = 100.0
+    gyr_random_walk: float = 0.0
+
+    @property
+    def drift(self) -> bool:
+        """Whether any bias instability or random walk is non-zero."""
+        return any(
+            v != 0.0
+            for v in (
+                self.acc_bias_instability,
+                self.acc_random_walk,
+                self.gyr_bias_instability,
+                self.gyr_random_walk,
+            )
+        )
+
+
+_DRIFT_UNITS = {
+    "acc_bias_instability": ("m/s^2", False),
+    "acc_bias_instability_tau_s": ("s", True),
+    "acc_random_walk": ("m/s^2/sqrt(s)", False),
+    "gyr_bias_instability": ("deg/s", False),
+    "gyr_bias_instability_tau_s": ("s", True),
+    "gyr_random_walk": ("deg/s/sqrt(s)", False),
+}
+
+#: The :class:`DriftNoise` fields: name -> (default, unit, strictly positive).
 DRIFT_FIELDS: dict[str, tuple[float, str, bool]] = {
-    "acc_bias_instability": (0.0, "m/s^2", False),
-    "acc_bias_instability_tau_s": (100.0, "s", True),
-    "acc_random_walk": (0.0, "m/s^2/sqrt(s)", False),
-    "gyr_bias_instability": (0.0, "deg/s", False),
-    "gyr_bias_instability_tau_s": (100.0, "s", True),
-    "gyr_random_walk": (0.0, "deg/s/sqrt(s)", False),
+    f.name: (float(f.default), *_DRIFT_UNITS[f.name])  # type: ignore[arg-type]
+    for f in fields(DriftNoise)
 }
 
 
@@ -98,7 +137,7 @@ def check_drift_fields(where: str, obj: object) -> None:
 
 
 @dataclass(frozen=True)
-class Preset:
+class Preset(DriftNoise):
     """Distribution of simulated units (means ``*_mean`` and standard deviations ``*_sd``).
 
     Attributes
@@ -180,12 +219,6 @@ class Preset:
     temp_quant_c: float = 0.01
     t_ref_c: float = 25.0
     sample_rate_hz: float = 200.0
-    acc_bias_instability: float = 0.0
-    acc_bias_instability_tau_s: float = 100.0
-    acc_random_walk: float = 0.0
-    gyr_bias_instability: float = 0.0
-    gyr_bias_instability_tau_s: float = 100.0
-    gyr_random_walk: float = 0.0
 
     def __post_init__(self) -> None:
         check_drift_fields(f"preset {self.name!r}", self)

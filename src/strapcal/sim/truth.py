@@ -33,7 +33,7 @@ from strapcal.errors import ConfigError
 from strapcal.models import ACC_PARAMS, ACC_UOM, G0, GYR_PARAMS, GYR_UOM
 from strapcal.schemas import AXES, COEFFICIENTS
 from strapcal.sensors import get_sensor_model
-from strapcal.sim.presets import DRIFT_FIELDS, Preset, check_drift_fields
+from strapcal.sim.presets import DRIFT_FIELDS, DriftNoise, Preset, check_drift_fields
 
 __all__ = [
     "UnitTruth",
@@ -57,7 +57,7 @@ def stable_int(text: str) -> int:
 
 
 @dataclass(frozen=True)
-class UnitTruth:
+class UnitTruth(DriftNoise):
     """The true coefficients of one simulated unit (see module docstring).
 
     Vectors are tuples (x, y, z); triad parameter vectors follow
@@ -102,12 +102,6 @@ class UnitTruth:
     t_ref_c: float
     sample_rate_hz: float
     seed: int
-    acc_bias_instability: float = 0.0
-    acc_bias_instability_tau_s: float = 100.0
-    acc_random_walk: float = 0.0
-    gyr_bias_instability: float = 0.0
-    gyr_bias_instability_tau_s: float = 100.0
-    gyr_random_walk: float = 0.0
 
     def __post_init__(self) -> None:
         check_drift_fields(f"unit truth {self.unit!r}", self)
@@ -153,19 +147,6 @@ class UnitTruth:
             except (TypeError, ValueError):
                 raise ConfigError(f"{where}: field {name} has an invalid value {value!r}") from None
         return cls(**values)
-
-    @property
-    def drift(self) -> bool:
-        """Whether any bias instability or random walk is non-zero."""
-        return any(
-            v != 0.0
-            for v in (
-                self.acc_bias_instability,
-                self.acc_random_walk,
-                self.gyr_bias_instability,
-                self.gyr_random_walk,
-            )
-        )
 
     @property
     def thermal(self) -> bool:
