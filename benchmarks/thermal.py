@@ -37,7 +37,7 @@ import polars as pl
 from strapcal.audit import REGISTRY, audit_fleet, build_registry, flagged_units
 from strapcal.schemas import COEFFICIENTS, SESSIONS
 from strapcal.thermal import fit_polynomial
-from thermal_sim import rate_ci  # same intervals as the simulated benchmark
+from thermal_sim import rate_ci, units_with  # the simulated benchmark's counting
 
 SE = 2e-3  # stated standard error of one plateau calibration (m/s^2)
 
@@ -185,15 +185,6 @@ def _thermal_fleet(rng: np.random.Generator, n_units: int) -> pl.DataFrame:
     ).cast(pl.Schema(REGISTRY))
 
 
-def _units_with(audit: pl.DataFrame, check: str) -> int:
-    rej = audit.filter(
-        (pl.col("check") == check)
-        & pl.col("family").is_not_null()
-        & (pl.col("family_p_holm") <= pl.col("alpha"))
-    )
-    return int(rej["unit"].n_unique())
-
-
 def _drifted(audit: pl.DataFrame) -> int:
     return int(audit.group_by("unit").agg(pl.col("unit_drift").first())["unit_drift"].sum())
 
@@ -209,8 +200,8 @@ def audit_thermal_trials(rng: np.random.Generator, n_units: int) -> dict[str, An
         "temperatures_c": list(THERMAL_TEMPS),
         "families_per_unit": sorted(set(quiet["n_families"].to_list())),
         "false_alarm_per_unit": rate_ci(_drifted(quiet), n_units),
-        "false_alarm_per_unit_thermal": rate_ci(_units_with(quiet, "thermal"), n_units),
-        "false_alarm_per_unit_history": rate_ci(_units_with(quiet, "history"), n_units),
+        "false_alarm_per_unit_thermal": rate_ci(units_with(quiet, "thermal"), n_units),
+        "false_alarm_per_unit_history": rate_ci(units_with(quiet, "history"), n_units),
         "thermal_z": {
             "n": int(z.size),
             "mean": float(z.mean()),
@@ -237,8 +228,8 @@ def audit_thermal_trials(rng: np.random.Generator, n_units: int) -> dict[str, An
         res = audit_fleet(jumped)
         out[f"jump_{js:g}sigma_b_xyz"] = {
             "detection_per_unit": rate_ci(_drifted(res), n_units),
-            "detection_per_unit_thermal": rate_ci(_units_with(res, "thermal"), n_units),
-            "detection_per_unit_history": rate_ci(_units_with(res, "history"), n_units),
+            "detection_per_unit_thermal": rate_ci(units_with(res, "thermal"), n_units),
+            "detection_per_unit_history": rate_ci(units_with(res, "history"), n_units),
         }
     return out
 

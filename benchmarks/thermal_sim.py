@@ -464,7 +464,7 @@ def drift_fleet(
 THERMAL_FLEET_TEMPS = (5.0, 25.0, 45.0, 5.0, 25.0, 45.0, 25.0)
 
 
-def _units_with(audit: pl.DataFrame, check: str) -> int:
+def units_with(audit: pl.DataFrame, check: str) -> int:
     """Units with a rejected family of ``check`` (Holm-adjusted p <= alpha)."""
     rej = audit.filter(
         (pl.col("check") == check)
@@ -518,8 +518,8 @@ def drift_fleet_thermal(
             int(quiet.group_by("unit").agg(pl.col("unit_drift").first())["unit_drift"].sum()),
             n_units,
         ),
-        "false_alarm_per_unit_thermal": rate_ci(_units_with(quiet, "thermal"), n_units),
-        "false_alarm_per_unit_history": rate_ci(_units_with(quiet, "history"), n_units),
+        "false_alarm_per_unit_thermal": rate_ci(units_with(quiet, "thermal"), n_units),
+        "false_alarm_per_unit_history": rate_ci(units_with(quiet, "history"), n_units),
         "thermal_z": {
             "n": int(z.size),
             "mean": float(np.mean(z)) if z.size else float("nan"),
@@ -557,8 +557,8 @@ def drift_fleet_thermal(
             "sigma": js,
             "parameters": list(moved),
             "detection_per_unit": rate_ci(int(drifted), n_units),
-            "detection_per_unit_thermal": rate_ci(_units_with(res, "thermal"), n_units),
-            "detection_per_unit_history": rate_ci(_units_with(res, "history"), n_units),
+            "detection_per_unit_thermal": rate_ci(units_with(res, "thermal"), n_units),
+            "detection_per_unit_history": rate_ci(units_with(res, "history"), n_units),
             "z_shift_median": float(np.median(shift["dz"].to_numpy())) if shift.height else None,
             "z_shift": shift,
             "audit": res,
