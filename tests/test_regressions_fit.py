@@ -16,61 +16,31 @@ import numpy as np
 import polars as pl
 import pytest
 
-from strapcal import protocols
-from strapcal.ingest.session import session_row
+from bench_modules import load_benchmark
 from strapcal.models import ACC_PARAMS
-from strapcal.pipeline.registry import StageContext, get_stage
-from strapcal.schemas import SESSIONS
-from strapcal.sensors import get_sensor_model
+from strapcal.pipeline.registry import StageContext
 from strapcal.sim import (
-    SimOptions,
     UnitTruth,
     draw_unit,
-    equivalent_triad,
     get_preset,
-    simulate_session,
 )
-from strapcal.sim.io import session_files
 
 UNIT, SEED, SESSION, DATE = "dr-0005-098", 5, "eighteen_position-s4", "2026-04-15"
 #: The benchmark's 5-sigma jump of this unit (m/s^2 on the simulator's b_x, b_y, b_z).
 JUMP = {"b_x": 0.016835000905152234, "b_y": 0.016308461588994017, "b_z": 0.021154523242142842}
 
 
-def _run(name: str, ctx: StageContext, **params: object) -> dict[str, pl.DataFrame]:
-    spec = get_stage(name)
-    return dict(spec.func(ctx, spec.params(**params)))
+#: The drift benchmark's own simulation and stage drivers (the case was found there).
+ts = load_benchmark("thermal_sim")
 
 
 def _session(truth: UnitTruth) -> tuple[pl.DataFrame, pl.DataFrame]:
-    """SAMPLES and SESSIONS of the unit's last drift-fleet session (as the benchmark builds them)."""
-    proto = protocols.get("eighteen_position")
-    sim = simulate_session(
-        truth,
-        proto,
-        session=SESSION,
-        seed=SEED,
-        sample_rate_hz=50.0,
-        temperature_c=25.0,
-        options=SimOptions(date=DATE),
-    )
-    samples = sim.samples.select(
-        pl.lit(UNIT).alias("unit"), pl.lit(SESSION).alias("session"), pl.all()
-    )
-    row = session_row(sim.meta, protocol_yaml=protocols.dump(proto), files=session_files(sim))
-    return samples, pl.DataFrame([row], schema=SESSIONS)
+    """SAMPLES and SESSIONS of the unit's last drift-fleet session, as the benchmark builds them."""
+    return ts.simulate_unit(truth, sessions=[(SESSION, 25.0)], seed=SEED, dates=[DATE])
 
 
 def _nominal_truth(truth: UnitTruth) -> np.ndarray:
-    model = get_sensor_model(truth.sensor_model)
-    acc, _ = equivalent_triad(
-        truth,
-        acc_sf=(model.acc.scale,) * 3,
-        acc_braw=(model.acc.offset,) * 3,
-        gyr_sf=(model.gyr.scale,) * 3,
-        gyr_braw=(model.gyr.offset,) * 3,
-    )
-    return np.asarray(acc, dtype=np.float64)
+    return np.asarray(ts.nominal_params(truth, truth.t_ref_c), dtype=np.float64)
 
 
 @pytest.fixture(scope="module")
@@ -83,11 +53,11 @@ def fits() -> dict[str, tuple[UnitTruth, pl.DataFrame, pl.DataFrame]]:
     out = {}
     for key, tr in (("quiet", truth), ("jump", jumped)):
         samples, sessions = _session(tr)
-        seg = _run(
+        seg = ts.run_stage(
             "segment.detect",
             StageContext(unit=UNIT, inputs={"samples": samples, "sessions": sessions}),
         )["segments"]
-        coef = _run(
+        coef = ts.run_stage(
             "fit.acc_triad",
             StageContext(unit=UNIT, inputs={"segments": seg, "sessions": sessions}),
             sessions=(SESSION,),
