@@ -57,3 +57,23 @@ def test_too_few_or_degenerate_poses() -> None:
     flat[:, 2] = 0.0
     with pytest.raises(FitError):
         fit_ellipsoid(x=flat)
+
+
+def test_least_squares_path_equals_the_semidefinite_programme() -> None:
+    """Where the unconstrained algebraic fit is already positive definite, the numpy path (no
+    cvxpy) must give the constrained programme's optimum."""
+    from strapcal.fit import ellipsoid as e
+
+    rng = np.random.default_rng(3)
+    g = rng.normal(size=(30, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    t = np.array([[16000.0, 50.0, -30.0], [0.0, 16500.0, 80.0], [0.0, 0.0, 16200.0]])
+    raw = g @ t.T + [120.0, -80.0, 300.0] + rng.normal(0.0, 5.0, (30, 3))
+    z = (raw - raw.mean(axis=0)) / 16000.0
+    for kind in ("full", "diagonal"):
+        q_ls, v_ls, r_ls = e._algebraic_lstsq(z, kind)
+        q_sdp, v_sdp, r_sdp = e._algebraic_sdp(z, kind)
+        assert q_ls is not None and v_ls is not None
+        np.testing.assert_allclose(q_ls, q_sdp, atol=1e-8)
+        np.testing.assert_allclose(v_ls, v_sdp, atol=1e-8)
+        assert r_ls == pytest.approx(r_sdp, abs=1e-8)

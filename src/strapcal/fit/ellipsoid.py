@@ -161,8 +161,6 @@ def fit_ellipsoid(
         raise FitError(
             f"ellipsoid fit: {n} static poses, the {kind} ellipsoid needs at least {need}"
         )
-    import cvxpy as cp
-
     mu = pts.mean(axis=0)
     s = float(np.sqrt(np.mean(np.sum((pts - mu) ** 2, axis=1))))
     if s == 0:
@@ -174,6 +172,68 @@ def fit_ellipsoid(
             "ellipsoid fit: the static poses lie in a plane; record poses with each axis up and "
             "down"
         )
+    qn, qv, rv = _algebraic_lstsq(z, kind)
+    if qn is None:
+        qn, qv, rv = _algebraic_sdp(z, kind)
+    ev = np.linalg.eigvalsh(qn)
+    if ev[0] <= 1e-9 * ev[-1]:
+        raise FitError(
+            "ellipsoid fit: the poses do not span all directions (degenerate quadratic form); "
+            "record poses with each axis up and down"
+        )
+    cz = -0.5 * np.linalg.solve(qn, qv)  # centre in scaled coordinates
+    k = float(cz @ qn @ cz) - rv
+    if k <= 0:
+        raise FitError("ellipsoid fit: no real ellipsoid fits these poses")
+    a = qn / k / s**2  # (x - c)^T A (x - c) = 1 in raw units
+    c = mu + s * cz
+    t = _reverse_cholesky(radius**2 * a)  # T^T T = g^2 A, platform gauge of Eq. (6)
+    norms = np.linalg.norm((pts - c) @ t.T, axis=1)
+    return EllipsoidFit(
+        center=c,
+        A=a,
+        T=t,
+        radius=float(radius),
+        shape=kind,
+        rms=float(np.sqrt(np.mean((norms - radius) ** 2))),
+    )
+
+
+def _algebraic_lstsq(
+    z: Array, kind: Literal["full", "diagonal"]
+) -> tuple[Array, Array, float] | tuple[None, None, None]:
+    """The algebraic fit without the PSD constraint (``trace(Q) = 1`` eliminated), by linear
+    least squares; ``(None, None, None)`` when its ``Q`` is not positive definite, so the
+    constrained programme is needed. Where it is, it is the constrained optimum too (the PSD
+    constraint is inactive), so the solution is the same and cvxpy need not load."""
+    n = z.shape[0]
+    if kind == "full":
+        # Q = [[a, d, e], [d, b, f], [e, f, 1 - a - b]] -> quad = a(x2 - z2) + b(y2 - z2) + z2 + ...
+        x, y, w = z[:, 0], z[:, 1], z[:, 2]
+        design = np.stack(
+            [x * x - w * w, y * y - w * w, 2 * x * y, 2 * x * w, 2 * y * w, x, y, w, np.ones(n)],
+            axis=1,
+        )
+        sol, *_ = np.linalg.lstsq(design, -(w * w), rcond=None)
+        a_, b_, d_, e_, f_ = sol[:5]
+        qn = np.array([[a_, d_, e_], [d_, b_, f_], [e_, f_, 1.0 - a_ - b_]])
+    else:
+        x2, y2, w2 = (z * z).T
+        design = np.stack([x2 - w2, y2 - w2, z[:, 0], z[:, 1], z[:, 2], np.ones(n)], axis=1)
+        sol, *_ = np.linalg.lstsq(design, -w2, rcond=None)
+        qn = np.diag([sol[0], sol[1], 1.0 - sol[0] - sol[1]])
+        sol = np.concatenate([sol[:2], [0.0, 0.0, 0.0], sol[2:]])
+    ev = np.linalg.eigvalsh(qn)
+    if not np.all(np.isfinite(sol)) or ev[0] <= 1e-6 * ev[-1]:
+        return None, None, None
+    return qn, np.asarray(sol[5:8], dtype=np.float64), float(sol[8])
+
+
+def _algebraic_sdp(z: Array, kind: Literal["full", "diagonal"]) -> tuple[Array, Array, float]:
+    """The algebraic fit with ``Q`` positive semidefinite, a convex programme (cvxpy/Clarabel)."""
+    import cvxpy as cp
+
+    n = z.shape[0]
     q = cp.Variable(3)
     r = cp.Variable()
     if kind == "full":
@@ -198,26 +258,4 @@ def fit_ellipsoid(
         else np.diag(np.asarray(qd.value, dtype=np.float64))
     )
     qn = 0.5 * (qn + qn.T)
-    ev = np.linalg.eigvalsh(qn)
-    if ev[0] <= 1e-9 * ev[-1]:
-        raise FitError(
-            "ellipsoid fit: the poses do not span all directions (degenerate quadratic form); "
-            "record poses with each axis up and down"
-        )
-    qv = np.asarray(q.value, dtype=np.float64)
-    cz = -0.5 * np.linalg.solve(qn, qv)  # centre in scaled coordinates
-    k = float(cz @ qn @ cz) - float(np.asarray(r.value, dtype=np.float64))
-    if k <= 0:
-        raise FitError("ellipsoid fit: no real ellipsoid fits these poses")
-    a = qn / k / s**2  # (x - c)^T A (x - c) = 1 in raw units
-    c = mu + s * cz
-    t = _reverse_cholesky(radius**2 * a)  # T^T T = g^2 A, platform gauge of Eq. (6)
-    norms = np.linalg.norm((pts - c) @ t.T, axis=1)
-    return EllipsoidFit(
-        center=c,
-        A=a,
-        T=t,
-        radius=float(radius),
-        shape=kind,
-        rms=float(np.sqrt(np.mean((norms - radius) ** 2))),
-    )
+    return qn, np.asarray(q.value, dtype=np.float64), float(np.asarray(r.value))
