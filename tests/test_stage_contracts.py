@@ -5,11 +5,18 @@ function, or in a module-level ``EXAMPLES`` mapping of its module; each is a cal
 ``(StageContext, params)``. A stage without an example fails :func:`test_every_stage_has_an_example`.
 For each example the stage must be deterministic (byte-identical Parquet through the store's
 writer), do no file or network I/O, and return exactly its declared outputs, matching their schemas.
+
+The no-I/O guard refuses not only ``open`` and sockets but the Rust/C++ readers and writers
+that never call ``open``: polars ``read_*``,
+``scan_*``, ``DataFrame.write_*`` and ``LazyFrame.sink_*``, pyarrow.parquet, and numpy's
+load/save family, unless they are given an in-memory buffer (:func:`no_io`).
 """
 
 from __future__ import annotations
 
 import builtins
+import functools
+import inspect
 import io
 import os
 import socket
@@ -19,11 +26,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
 from strapcal.pipeline.config import load_plugin
-from strapcal.pipeline.registry import Blob, StageSpec, Table, all_stages
+from strapcal.pipeline.registry import Blob, StageContext, StageSpec, Table, all_stages
 from strapcal.pipeline.store import check_schema, parquet_bytes
 
 PLUGINS = Path(__file__).resolve().parent / "engine_plugins"
@@ -54,10 +64,127 @@ class _NoIO(Exception):
     pass
 
 
+#: The parameter that names where an I/O entry point reads or writes (the first one present).
+_TARGETS = ("source", "file", "fname", "where", "path", "root_path", "path_or_paths", "target")
+#: polars names under the read_/scan_/write_/sink_ prefixes that touch no file.
+_POLARS_IN_MEMORY = frozenset({"scan_arrow_c_stream", "sink_batches"})
+#: Writers that return the serialised bytes or text when given no file.
+_NONE_IS_MEMORY = frozenset(
+    {"write_csv", "write_ipc", "write_ipc_stream", "write_json", "write_ndjson"}
+)
+#: Readers that take a list of text lines as well as a file name (a list of paths elsewhere).
+_TEXT_LINES = frozenset({"numpy.loadtxt", "numpy.genfromtxt"})
+_BUFFERS = (
+    bytes,
+    bytearray,
+    memoryview,
+    io.BytesIO,
+    io.StringIO,
+    pa.Buffer,
+    pa.BufferReader,
+    pa.BufferOutputStream,
+    pa.MockOutputStream,
+)
+
+
+def io_functions() -> dict[str, Callable[..., Any]]:
+    """The module-level readers and writers the guard wraps, by qualified name: polars'
+    ``read_*``/``scan_*`` (all of them, as this polars version has them), pyarrow.parquet's and
+    numpy's file readers and writers."""
+    found: dict[str, Callable[..., Any]] = {
+        f"polars.{n}": getattr(pl, n)
+        for n in dir(pl)
+        if n.startswith(("read_", "scan_")) and n not in _POLARS_IN_MEMORY
+    }
+    for n in ("read_table", "read_pandas", "read_metadata", "read_schema"):
+        found[f"pyarrow.parquet.{n}"] = getattr(pq, n)
+    for n in ("write_table", "write_metadata", "write_to_dataset"):
+        found[f"pyarrow.parquet.{n}"] = getattr(pq, n)
+    for n in ("load", "save", "savez", "savez_compressed", "loadtxt", "savetxt", "genfromtxt"):
+        found[f"numpy.{n}"] = getattr(np, n)
+    for n in ("fromfile", "fromregex"):
+        found[f"numpy.{n}"] = getattr(np, n)
+    return found
+
+
+def io_methods() -> dict[str, tuple[type, str]]:
+    """The I/O methods the guard wraps: ``DataFrame.write_*``, ``LazyFrame.sink_*`` and the
+    pyarrow.parquet file, writer and dataset constructors."""
+    found: dict[str, tuple[type, str]] = {
+        f"polars.{cls.__name__}.{n}": (cls, n)
+        for cls in (pl.DataFrame, pl.LazyFrame)
+        for n in vars(cls)
+        if n.startswith(("write_", "sink_")) and n not in _POLARS_IN_MEMORY
+    }
+    for cls in (pq.ParquetFile, pq.ParquetWriter, pq.ParquetDataset):
+        found[f"pyarrow.parquet.{cls.__name__}"] = (cls, "__init__")
+    return found
+
+
+def _in_memory(value: Any, name: str) -> bool:
+    if value is None:
+        return name.rsplit(".", 1)[-1] in _NONE_IS_MEMORY
+    if isinstance(value, list | tuple) and name in _TEXT_LINES:
+        return all(isinstance(v, str | bytes) for v in value)
+    if isinstance(value, list | tuple):
+        return bool(value) and all(_in_memory(v, name) for v in value)
+    return isinstance(value, _BUFFERS)
+
+
+def _refusing(name: str, func: Callable[..., Any]) -> Callable[..., Any]:
+    """``func``, refusing any call whose target is not an in-memory buffer (paths, open files,
+    URIs, connections; a function with no target parameter is refused outright)."""
+    try:
+        sig: inspect.Signature | None = inspect.signature(func)
+    except (TypeError, ValueError):
+        sig = None
+    params = list(sig.parameters) if sig is not None else []
+    target = next((p for p in params if p in _TARGETS), None)
+
+    @functools.wraps(func)
+    def guarded(*args: Any, **kwargs: Any) -> Any:
+        if sig is not None and target is not None:
+            try:
+                value = sig.bind_partial(*args, **kwargs).arguments.get(target)
+            except TypeError:
+                return func(*args, **kwargs)  # let the real function report the bad call
+            if _in_memory(value, name):
+                return func(*args, **kwargs)
+            raise _NoIO(f"I/O inside a stage function: {name}({target}={value!r})")
+        raise _NoIO(f"I/O inside a stage function: {name}")
+
+    guarded.__strapcal_no_io__ = True  # type: ignore[attr-defined]
+    return guarded
+
+
 @contextmanager
 def no_io() -> Iterator[None]:
+    """Refuse file and network I/O: ``open``, ``os.open``, socket connects, and the entry
+    points of :func:`io_functions` and :func:`io_methods` unless given an in-memory buffer.
+
+    Module functions are replaced wherever a module binds them (``pl.read_parquet`` is also
+    ``polars.io.parquet.functions.read_parquet``, and a stage module may have imported it by
+    name), so the guard sees the call however it is spelt.
+    """
+
     def refuse(*args: Any, **kwargs: Any) -> Any:
         raise _NoIO(f"I/O inside a stage function: {args[:1]!r}")
+
+    wrapped = {id(f): (f, _refusing(n, f)) for n, f in io_functions().items()}
+    undo: list[Callable[[], None]] = []
+    for module in list(sys.modules.values()):
+        namespace = getattr(module, "__dict__", None)
+        if not isinstance(namespace, dict):
+            continue
+        for attr, value in list(namespace.items()):
+            hit = wrapped.get(id(value))
+            if hit is not None and hit[0] is value:
+                namespace[attr] = hit[1]
+                undo.append(functools.partial(namespace.__setitem__, attr, value))
+    for n, (cls, attr) in io_methods().items():
+        original = vars(cls)[attr]
+        setattr(cls, attr, _refusing(n, original))
+        undo.append(functools.partial(setattr, cls, attr, original))
 
     saved = (builtins.open, io.open, os.open, socket.socket.connect)
     builtins.open = io.open = refuse  # type: ignore[assignment]
@@ -67,6 +194,8 @@ def no_io() -> Iterator[None]:
         yield
     finally:
         builtins.open, io.open, os.open, socket.socket.connect = saved  # type: ignore[method-assign]
+        for restore in reversed(undo):
+            restore()
 
 
 def _encode(spec: StageSpec, outputs: Any) -> dict[str, bytes]:
@@ -111,3 +240,171 @@ def test_no_io_guard_catches_file_access() -> None:
         os.open(__file__, os.O_RDONLY)
     with no_io(), pytest.raises(_NoIO):
         socket.socket().connect(("127.0.0.1", 9))
+
+
+# --- the no-I/O guard against each file reader and writer -------------------------------------
+
+_FRAME = pl.DataFrame({"a": [1.0, 2.0, 3.0], "b": ["x", "y", "z"]})
+_ARRAY = np.arange(3.0)
+
+
+def _write_inputs(d: Path) -> None:
+    _FRAME.write_parquet(d / "in.parquet")
+    _FRAME.write_csv(d / "in.csv")
+    _FRAME.write_ipc(d / "in.arrow")
+    _FRAME.write_ipc_stream(d / "in.arrows")
+    _FRAME.write_json(d / "in.json")
+    _FRAME.write_ndjson(d / "in.ndjson")
+    _FRAME.write_avro(d / "in.avro")
+    np.save(d / "in.npy", _ARRAY)
+    np.savetxt(d / "in.txt", _ARRAY)
+    _ARRAY.tofile(d / "in.bin")
+
+
+#: One real file read or write per entry point: ``act(folder)``.
+IO_CASES: dict[str, Callable[[Path], Any]] = {
+    "pl.read_parquet": lambda d: pl.read_parquet(d / "in.parquet"),
+    "pl.read_parquet_schema": lambda d: pl.read_parquet_schema(d / "in.parquet"),
+    "pl.read_parquet_metadata": lambda d: pl.read_parquet_metadata(d / "in.parquet"),
+    "pl.read_csv": lambda d: pl.read_csv(d / "in.csv"),
+    "pl.read_csv(str)": lambda d: pl.read_csv(str(d / "in.csv")),
+    "pl.read_ipc": lambda d: pl.read_ipc(d / "in.arrow"),
+    "pl.read_ipc_schema": lambda d: pl.read_ipc_schema(d / "in.arrow"),
+    "pl.read_ipc_stream": lambda d: pl.read_ipc_stream(d / "in.arrows"),
+    "pl.read_json": lambda d: pl.read_json(d / "in.json"),
+    "pl.read_ndjson": lambda d: pl.read_ndjson(d / "in.ndjson"),
+    "pl.read_avro": lambda d: pl.read_avro(d / "in.avro"),
+    "pl.read_lines": lambda d: pl.read_lines(d / "in.csv"),
+    "pl.scan_parquet": lambda d: pl.scan_parquet(d / "in.parquet").collect(),
+    "pl.scan_parquet([paths])": lambda d: pl.scan_parquet([d / "in.parquet"]).collect(),
+    "pl.scan_csv": lambda d: pl.scan_csv(d / "in.csv").collect(),
+    "pl.scan_ipc": lambda d: pl.scan_ipc(d / "in.arrow").collect(),
+    "pl.scan_ndjson": lambda d: pl.scan_ndjson(d / "in.ndjson").collect(),
+    "pl.scan_lines": lambda d: pl.scan_lines(d / "in.csv").collect(),
+    "DataFrame.write_parquet": lambda d: _FRAME.write_parquet(d / "out.parquet"),
+    "DataFrame.write_csv": lambda d: _FRAME.write_csv(d / "out.csv"),
+    "DataFrame.write_ipc": lambda d: _FRAME.write_ipc(d / "out.arrow"),
+    "DataFrame.write_ipc_stream": lambda d: _FRAME.write_ipc_stream(d / "out.arrows"),
+    "DataFrame.write_json": lambda d: _FRAME.write_json(d / "out.json"),
+    "DataFrame.write_ndjson": lambda d: _FRAME.write_ndjson(d / "out.ndjson"),
+    "DataFrame.write_avro": lambda d: _FRAME.write_avro(d / "out.avro"),
+    "LazyFrame.sink_parquet": lambda d: _FRAME.lazy().sink_parquet(d / "out.parquet"),
+    "LazyFrame.sink_csv": lambda d: _FRAME.lazy().sink_csv(d / "out.csv"),
+    "LazyFrame.sink_ipc": lambda d: _FRAME.lazy().sink_ipc(d / "out.arrow"),
+    "LazyFrame.sink_ndjson": lambda d: _FRAME.lazy().sink_ndjson(d / "out.ndjson"),
+    "pq.read_table": lambda d: pq.read_table(d / "in.parquet"),
+    "pq.read_pandas": lambda d: pq.read_pandas(d / "in.parquet"),
+    "pq.read_metadata": lambda d: pq.read_metadata(d / "in.parquet"),
+    "pq.read_schema": lambda d: pq.read_schema(d / "in.parquet"),
+    "pq.ParquetFile": lambda d: pq.ParquetFile(d / "in.parquet").read(),
+    "pq.ParquetDataset": lambda d: pq.ParquetDataset(d / "in.parquet").read(),
+    "pq.write_table": lambda d: pq.write_table(_FRAME.to_arrow(), d / "out.parquet"),
+    "pq.write_metadata": lambda d: pq.write_metadata(_FRAME.to_arrow().schema, d / "out.meta"),
+    "pq.write_to_dataset": lambda d: pq.write_to_dataset(_FRAME.to_arrow(), d / "out_ds"),
+    "pq.ParquetWriter": lambda d: pq.ParquetWriter(d / "out.parquet", _FRAME.to_arrow().schema),
+    "np.load": lambda d: np.load(d / "in.npy"),
+    "np.loadtxt": lambda d: np.loadtxt(d / "in.txt"),
+    "np.genfromtxt": lambda d: np.genfromtxt(d / "in.txt"),
+    "np.fromfile": lambda d: np.fromfile(d / "in.bin"),
+    "np.fromregex": lambda d: np.fromregex(d / "in.txt", r"(\S+)", [("v", float)]),
+    "np.save": lambda d: np.save(d / "out.npy", _ARRAY),
+    "np.savez": lambda d: np.savez(d / "out.npz", a=_ARRAY),
+    "np.savez_compressed": lambda d: np.savez_compressed(d / "out_c.npz", a=_ARRAY),
+    "np.savetxt": lambda d: np.savetxt(d / "out.txt", _ARRAY),
+    "ndarray.tofile": lambda d: _ARRAY.tofile(d / "out.bin"),
+}
+
+
+def _tree(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", sorted(IO_CASES))
+def test_no_io_guard_fails_a_stage_that_does_file_io(case: str, tmp_path: Path) -> None:
+    act = IO_CASES[case]
+
+    def io_stage(ctx: StageContext, params: Any) -> dict[str, pl.DataFrame]:
+        act(tmp_path)
+        return {}
+
+    ctx = StageContext(unit="u1", inputs={})
+    _write_inputs(tmp_path)
+    before = _tree(tmp_path)
+    with no_io(), pytest.raises(_NoIO, match="I/O inside a stage function"):
+        io_stage(ctx, None)
+    assert _tree(tmp_path) == before, f"{case} wrote a file through the guard"
+    io_stage(ctx, None)  # the same call without the guard is real, working I/O
+
+
+def test_no_io_guard_sees_readers_imported_by_name(tmp_path: Path) -> None:
+    # a stage module that did `from polars import read_parquet` holds the original function
+    module = type(sys)("_strapcal_contract_io_probe")
+    module.read_parquet = pl.read_parquet  # type: ignore[attr-defined]
+    module.load = np.load  # type: ignore[attr-defined]
+    _write_inputs(tmp_path)
+    sys.modules[module.__name__] = module
+    try:
+        with no_io(), pytest.raises(_NoIO):
+            module.read_parquet(tmp_path / "in.parquet")
+        with no_io(), pytest.raises(_NoIO):
+            module.load(tmp_path / "in.npy")
+        assert module.read_parquet is pl.read_parquet  # restored on exit
+    finally:
+        del sys.modules[module.__name__]
+
+
+def test_no_io_guard_wraps_every_entry_point() -> None:
+    # Entry points without a case above (excel, database, delta, iceberg, clipboard, ...) are
+    # still wrapped, and every read_/scan_/write_/sink_ of this polars version is listed.
+    polars_names = {f"polars.{n}" for n in dir(pl) if n.startswith(("read_", "scan_"))}
+    assert polars_names - set(io_functions()) == {f"polars.{n}" for n in _POLARS_IN_MEMORY} & (
+        polars_names
+    )
+    with no_io():
+        unwrapped = [
+            n
+            for n in io_functions()
+            if not getattr(
+                getattr(sys.modules[n.rsplit(".", 1)[0]], n.rsplit(".", 1)[1]),
+                "__strapcal_no_io__",
+                False,
+            )
+        ]
+        unwrapped += [
+            n
+            for n, (cls, attr) in io_methods().items()
+            if not getattr(getattr(cls, attr), "__strapcal_no_io__", False)
+        ]
+        with pytest.raises(_NoIO):
+            pl.read_database("select 1", connection=None)
+        with pytest.raises(_NoIO):
+            _FRAME.write_excel()  # no workbook: writes dataframe.xlsx in the working folder
+        with pytest.raises(_NoIO):
+            _FRAME.write_clipboard()
+    assert not unwrapped, f"not wrapped by the guard: {unwrapped}"
+    assert not getattr(pl.read_parquet, "__strapcal_no_io__", False)  # restored
+    assert not getattr(pl.DataFrame.write_parquet, "__strapcal_no_io__", False)
+
+
+def test_no_io_guard_allows_in_memory_buffers() -> None:
+    # stages parse the raw bytes they are given and encode blobs in memory: that is not I/O
+    with no_io():
+        buf = io.BytesIO()
+        _FRAME.write_parquet(buf)
+        assert pl.read_parquet(io.BytesIO(buf.getvalue())).equals(_FRAME)
+        assert pl.scan_parquet(io.BytesIO(buf.getvalue())).collect().equals(_FRAME)
+        assert pl.read_csv(_FRAME.write_csv().encode()).equals(_FRAME)
+        assert pl.read_ipc(_FRAME.write_ipc(None).getvalue()).equals(_FRAME)
+        assert pl.read_ndjson(io.StringIO(_FRAME.write_ndjson())).equals(_FRAME)
+        sink = io.BytesIO()
+        _FRAME.lazy().sink_parquet(sink)
+        assert pl.read_parquet(sink.getvalue()).equals(_FRAME)
+        out = pa.BufferOutputStream()
+        pq.write_table(_FRAME.to_arrow(), out)
+        assert pq.read_table(pa.BufferReader(out.getvalue())).equals(_FRAME.to_arrow())
+        npy = io.BytesIO()
+        np.save(npy, _ARRAY)
+        npy.seek(0)
+        assert np.array_equal(np.load(npy), _ARRAY)
+        assert np.array_equal(np.loadtxt(["0", "1", "2"]), _ARRAY)
+        assert pl.read_parquet(parquet_bytes(_FRAME)).equals(_FRAME)
