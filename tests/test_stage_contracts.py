@@ -6,22 +6,27 @@ function, or in a module-level ``EXAMPLES`` mapping of its module; each is a cal
 For each example the stage must be deterministic (byte-identical Parquet through the store's
 writer), do no file or network I/O, and return exactly its declared outputs, matching their schemas.
 
-The no-I/O guard refuses not only ``open`` and sockets but the Rust/C++ readers and writers
-that never call ``open``: polars ``read_*``,
+Two more contracts make the cache honest. A stage's ``modules=`` must name every ``strapcal``
+module it computes with (their source enters its cache key), checked against the import graph
+walked statically (:func:`required_modules`). And the no-I/O guard refuses not only ``open`` and
+sockets but the Rust/C++ readers and writers that never call ``open``: polars ``read_*``,
 ``scan_*``, ``DataFrame.write_*`` and ``LazyFrame.sink_*``, pyarrow.parquet, and numpy's
 load/save family, unless they are given an in-memory buffer (:func:`no_io`).
 """
 
 from __future__ import annotations
 
+import ast
 import builtins
 import functools
+import importlib.util
 import inspect
 import io
 import os
 import socket
 import sys
-from collections.abc import Callable, Iterator
+import textwrap
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -33,6 +38,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from strapcal.pipeline.config import load_plugin
+from strapcal.pipeline.keys import _module_file, stage_code
 from strapcal.pipeline.registry import Blob, StageContext, StageSpec, Table, all_stages
 from strapcal.pipeline.store import check_schema, parquet_bytes
 
@@ -408,3 +414,216 @@ def test_no_io_guard_allows_in_memory_buffers() -> None:
         assert np.array_equal(np.load(npy), _ARRAY)
         assert np.array_equal(np.loadtxt(["0", "1", "2"]), _ARRAY)
         assert pl.read_parquet(parquet_bytes(_FRAME)).equals(_FRAME)
+
+
+# --- declared modules against the import graph -------------------------------------------------
+
+#: The only modules a stage need not declare (nor are their imports followed), and why editing
+#: them cannot change a stored result unnoticed:
+#: - ``strapcal``: the package root holds ``__version__`` only, which is itself a key component.
+#: - ``strapcal.errors``: exception classes; they decide what a failing stage raises, never what a
+#:   successful one returns (a failed instance stores nothing).
+#: - ``strapcal.pipeline`` and ``strapcal.pipeline.registry``: the declaration API (``stage``,
+#:   ``StageContext``, ``Table``, ``Blob``), which computes nothing on the data. Like the runner
+#:   that fills the context, the engine is versioned by ``KEY_SCHEME``, not fingerprinted.
+#: Not excluded: ``strapcal.schemas`` (stages build and cast their outputs with its column lists
+#: and dtypes; ``CONTRACT_VERSION`` is bumped by hand, a fingerprint cannot be forgotten) and the
+#: rest of ``strapcal.pipeline`` (``sim.simulate`` hashes files encoded by ``store.parquet_bytes``).
+ENGINE_MODULES = frozenset(
+    {"strapcal", "strapcal.errors", "strapcal.pipeline", "strapcal.pipeline.registry"}
+)
+
+_DEFS = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
+
+
+def _is_module(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _type_checking_only(node: ast.AST) -> bool:
+    test = getattr(node, "test", None)
+    return isinstance(node, ast.If) and (
+        (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING")
+        or (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+    )
+
+
+def _imports(nodes: Iterable[ast.AST], module: str, is_package: bool) -> set[str]:
+    """The ``strapcal`` modules imported anywhere inside ``nodes`` (function bodies included;
+    ``if TYPE_CHECKING:`` blocks excluded, they never run). ``from a import b`` names module
+    ``a.b`` when that is a module, else ``a``."""
+    found: set[str] = set()
+    todo = list(nodes)
+    while todo:
+        node = todo.pop()
+        if _type_checking_only(node):
+            todo.extend(node.orelse)  # type: ignore[attr-defined]
+            continue
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = module.split(".") if is_package else module.split(".")[:-1]
+                parts = parts[: len(parts) - node.level + 1]
+                base = ".".join([*parts, *([node.module] if node.module else [])])
+            else:
+                base = node.module or ""
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                found.add(sub if base.startswith("strapcal") and _is_module(sub) else base)
+        todo.extend(ast.iter_child_nodes(node))
+    return {m for m in found if m == "strapcal" or m.startswith("strapcal.")}
+
+
+@functools.cache
+def _parse(module: str) -> tuple[ast.Module, bool]:
+    path = _module_file(module)
+    assert path is not None, f"module {module!r} has no Python source"
+    return ast.parse(Path(path).read_text(encoding="utf-8")), path.endswith("__init__.py")
+
+
+def _stage_module_imports(spec: StageSpec) -> set[str]:
+    """Imports of the stage's own module that run when the stage runs: module-level imports,
+    plus the imports inside the module-level functions and classes reachable by name from the
+    stage function, its params class, and calls made by module-level code. Contract examples
+    and their helpers (simulators, demo data) are not reached, so their imports do not count."""
+    module = spec.func.__module__
+    tree, is_package = _parse(module)
+    defs = {node.name: node for node in tree.body if isinstance(node, _DEFS)}
+    found = _imports([n for n in tree.body if not isinstance(n, _DEFS)], module, is_package)
+    roots = {spec.func.__name__, getattr(spec.params, "__name__", "")}
+    for node in tree.body:  # module-level code runs at import: what it calls runs too
+        executed = (
+            [*node.decorator_list, *getattr(node, "bases", ())]
+            if isinstance(node, _DEFS)
+            else [node]
+        )
+        for sub in (s for e in executed for s in ast.walk(e)):
+            if isinstance(sub, ast.Call) and isinstance(sub.func, ast.Name):
+                roots.add(sub.func.id)
+    todo, seen = [r for r in roots if r in defs], set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        found |= _imports([defs[name]], module, is_package)
+        todo.extend(
+            n.id
+            for n in ast.walk(defs[name])
+            if isinstance(n, ast.Name) and n.id in defs and n.id not in seen
+        )
+    return found
+
+
+def required_modules(spec: StageSpec) -> dict[str, str]:
+    """Every ``strapcal`` module the stage computes with, each mapped to the module that imports
+    it: the transitive imports of its own module (:func:`_stage_module_imports`) and of the
+    modules it declares, minus :data:`ENGINE_MODULES` (not followed further) and the stage's
+    module itself."""
+    own = spec.func.__module__
+    todo = [(m, own) for m in sorted(_stage_module_imports(spec))]
+    todo += [(m, "modules=") for m in spec.modules if ":" not in m]  # "pkg:folder" is data
+    out: dict[str, str] = {}
+    while todo:
+        module, importer = todo.pop(0)
+        if module in out or module in ENGINE_MODULES or module == own:
+            continue
+        out[module] = importer
+        tree, is_package = _parse(module)
+        todo.extend((m, module) for m in sorted(_imports([tree], module, is_package)))
+    return out
+
+
+def _chain(module: str, importers: dict[str, str]) -> str:
+    path = [module]
+    while path[-1] in importers and len(path) < 20:
+        path.append(importers[path[-1]])
+    return " <- ".join(path)
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_declared_modules_cover_imports(name: str) -> None:
+    spec = STAGES[name]
+    importers = required_modules(spec)
+    missing = sorted(set(importers) - set(spec.modules))
+    assert not missing, (
+        f"stage {name!r} ({spec.func.__module__}): add {missing} to its @stage(modules=...) so "
+        "that editing them invalidates its cache; imported as "
+        + "; ".join(_chain(m, importers) for m in missing)
+    )
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_declared_modules_exist(name: str) -> None:
+    # A misspelt entry would silently fingerprint as "unknown-module:..." and never change.
+    unknown = sorted(m for m, fp in stage_code(STAGES[name]).items() if fp.startswith("unknown-"))
+    assert not unknown, f"stage {name!r} declares modules that do not exist: {unknown}"
+
+
+_PROBE_SOURCE = """
+from __future__ import annotations
+from typing import TYPE_CHECKING
+from strapcal.fit.gravity import local_gravity
+if TYPE_CHECKING:
+    from strapcal.audit import AUDIT
+
+class Params:
+    def check(self) -> None:
+        from strapcal.fit.uncertainty import norm_sigma
+
+def _helper():
+    from strapcal.thermal import fit_thermal_model
+    return _deeper()
+
+def _deeper():
+    import strapcal.fit.ellipsoid
+
+def probe(ctx, params):
+    return _helper()
+
+def _example():
+    from strapcal.sim import draw_unit
+"""
+
+
+def test_required_modules_follow_lazy_and_transitive_imports(tmp_path: Path) -> None:
+    path = tmp_path / "probe_stage.py"
+    path.write_text(textwrap.dedent(_PROBE_SOURCE), encoding="utf-8")
+    name = "_strapcal_contract_probe"
+    mod_spec = importlib.util.spec_from_file_location(name, path)
+    assert mod_spec is not None and mod_spec.loader is not None
+    module = importlib.util.module_from_spec(mod_spec)
+    sys.modules[name] = module
+    try:
+        mod_spec.loader.exec_module(module)
+        spec = StageSpec(
+            name="probe.stage",
+            func=module.probe,
+            params=module.Params,
+            inputs=(),
+            optional_inputs=(),
+            outputs={},
+            sources=False,
+            scope="unit",
+            modules=("strapcal.sensors",),
+            description="",
+        )
+        required = set(required_modules(spec))
+    finally:
+        del sys.modules[name]
+        _parse.cache_clear()
+    # module level, params class method, helper and the helper's helper
+    assert {
+        "strapcal.fit.gravity",
+        "strapcal.fit.uncertainty",
+        "strapcal.thermal",
+        "strapcal.fit.ellipsoid",
+    } <= required
+    assert "strapcal.models" in required  # strapcal.sensors (declared) imports it
+    assert "strapcal.audit" not in required  # TYPE_CHECKING only
+    assert "strapcal.sim" not in required  # the example's import never runs in the pipeline
+    assert not required & ENGINE_MODULES

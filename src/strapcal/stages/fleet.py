@@ -119,7 +119,29 @@ def _with_ramp_points(
     inputs=("sessions",),
     optional_inputs=(*_COEFF_ROLES, "segments"),
     outputs={"thermal": Table(THERMAL), "status": Table(THERMAL_STATUS)},
-    modules=("strapcal.thermal", "strapcal.stages._common"),
+    modules=(
+        "strapcal.audit",
+        "strapcal.calibration.conversion",
+        "strapcal.calibration.core",
+        "strapcal.calibration.result",
+        "strapcal.calibration.site",
+        "strapcal.datasets",
+        "strapcal.fit.ellipsoid",
+        "strapcal.fit.ferraris",
+        "strapcal.fit.gravity",
+        "strapcal.fit.handheld",
+        "strapcal.fit.observability",
+        "strapcal.fit.residuals",
+        "strapcal.fit.triad",
+        "strapcal.fit.uncertainty",
+        "strapcal.models",
+        "strapcal.protocols.model",
+        "strapcal.schemas",
+        "strapcal.segment.select",
+        "strapcal.sensors",
+        "strapcal.stages._common",
+        "strapcal.thermal",
+    ),
 )
 def thermal_fit(ctx: StageContext, params: ThermalParams) -> dict[str, pl.DataFrame]:
     """Fit each coefficient of the unit against temperature across its sessions.
@@ -195,7 +217,11 @@ class RegistryParams:
     optional_inputs=_COEFF_ROLES,
     outputs={"registry": Table(REGISTRY)},
     scope="fleet",
-    modules=("strapcal.audit",),
+    modules=(
+        "strapcal.audit",
+        "strapcal.schemas",
+        "strapcal.thermal",
+    ),
 )
 def fleet_registry(ctx: StageContext, params: RegistryParams) -> dict[str, pl.DataFrame]:
     """Stack every unit's calibrations into one registry table."""
@@ -246,7 +272,11 @@ class AuditStageParams:
     optional_inputs=("thermal",),
     outputs={"audit": Table(AUDIT)},
     scope="fleet",
-    modules=("strapcal.audit", "strapcal.thermal"),
+    modules=(
+        "strapcal.audit",
+        "strapcal.schemas",
+        "strapcal.thermal",
+    ),
 )
 def fleet_audit(ctx: StageContext, params: AuditStageParams) -> dict[str, pl.DataFrame]:
     """Decide per unit whether its latest calibration drifted from its history or from the

@@ -24,6 +24,9 @@ __all__ = ["EXAMPLES", "fleet_report", "unit_report"]
 _UNIT_REQUIRED = ("sessions", "segments", "samples")
 _MODULES = (
     "strapcal.audit",  # the fleet report's per-unit verdicts (unit_verdicts)
+    "strapcal.calibration.conversion",
+    "strapcal.datasets",
+    "strapcal.models",
     "strapcal.report",
     "strapcal.report._common",
     "strapcal.report.checks",
@@ -33,6 +36,9 @@ _MODULES = (
     "strapcal.report.svg",
     "strapcal.report.unit",
     "strapcal.report:templates",  # the jinja2 templates and stylesheet are part of the code
+    "strapcal.schemas",
+    "strapcal.sensors",
+    "strapcal.thermal",
 )
 
 
