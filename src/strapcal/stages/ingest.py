@@ -85,11 +85,17 @@ def split_sources(
     sources=True,
     scope="unit",
     modules=(
+        "strapcal.calibration.conversion",
         "strapcal.datasets",
         "strapcal.ingest.checks",
         "strapcal.ingest.readers",
         "strapcal.ingest.session",
+        "strapcal.models",
+        "strapcal.protocols",
         "strapcal.protocols.loader",
+        "strapcal.protocols.model",
+        "strapcal.schemas",
+        "strapcal.sensors",
     ),
 )
 def ingest_datasets(ctx: StageContext, params: IngestParams) -> dict[str, pl.DataFrame]:
