@@ -481,7 +481,7 @@ def _imports(nodes: Iterable[ast.AST], module: str, is_package: bool) -> set[str
 @functools.cache
 def _parse(module: str) -> tuple[ast.Module, bool]:
     path = _module_file(module)
-    assert path is not None, f"module {module!r} has no Python source"
+    assert path is not None, module
     return ast.parse(Path(path).read_text(encoding="utf-8")), path.endswith("__init__.py")
 
 
@@ -526,12 +526,14 @@ def required_modules(spec: StageSpec) -> dict[str, str]:
     module itself."""
     own = spec.func.__module__
     todo = [(m, own) for m in sorted(_stage_module_imports(spec))]
-    todo += [(m, "modules=") for m in spec.modules if ":" not in m]  # "pkg:folder" is data
+    todo += [(m, "(declared)") for m in spec.modules if ":" not in m]  # "pkg:folder" is data
     out: dict[str, str] = {}
     while todo:
         module, importer = todo.pop(0)
         if module in out or module in ENGINE_MODULES or module == own:
             continue
+        if _module_file(module) is None:  # no code: a namespace package, or a typo that
+            continue  # test_declared_modules_exist reports
         out[module] = importer
         tree, is_package = _parse(module)
         todo.extend((m, module) for m in sorted(_imports([tree], module, is_package)))
