@@ -129,8 +129,9 @@ def test_handheld_poses_have_unknown_gravity_and_free_rotations() -> None:
     p = protocols.get("handheld")
     static = [s for s in p.steps if s.kind == "static"]
     moves = [s for s in p.steps if s.kind == "rotation"]
-    assert len(static) == p.options["n_poses"] + 1  # plus the initial rest
-    assert len(moves) == p.options["n_poses"]
+    # a free schedule: any number of poses; the steps are the nominal 12 after the initial rest
+    assert p.free_poses and "n_poses" not in p.options
+    assert len(static) == len(moves) + 1 == 13
     assert all(s.gravity is None for s in static)
     assert all(s.angle_deg is None and s.rate_axis is None for s in moves)
     assert [s.label for s in static[1:3]] == ["pose 1", "pose 2"]
@@ -251,3 +252,53 @@ def test_read_names_the_file(tmp_path: Path) -> None:
         protocols.read(path)
     with pytest.raises(ConfigError, match="cannot read"):
         protocols.read(tmp_path / "absent.yaml")
+
+
+_FREE_HEAD = "name: free\nversion: 1\noptions: {free_poses: true}\nsteps:\n"
+_REST = "- {kind: static, duration_s: 5}\n"
+_MOVE = "- {kind: rotation, duration_s: 2}\n"
+_POSE = "- {kind: static, duration_s: 3}\n"
+
+
+def test_free_poses_protocol_parses_and_roundtrips() -> None:
+    p = protocols.parse(_FREE_HEAD + _REST + _MOVE + _POSE, source="<free>")
+    assert p.free_poses and len(p.steps) == 3
+    assert protocols.parse(protocols.dump(p), source="<dump>") == p
+    assert not protocols.get("ferraris").free_poses
+
+
+@pytest.mark.parametrize(
+    ("head", "steps", "message"),
+    [
+        ("options: {free_poses: 1}\n", _REST + _MOVE + _POSE, "options.free_poses: must be true"),
+        (
+            "options: {free_poses: true, n_poses: 3}\n",
+            _REST + _MOVE + _POSE,
+            "options.n_poses: a free_poses protocol takes any number of poses; remove n_poses",
+        ),
+        ("options: {free_poses: true}\n", _MOVE + _POSE, "steps[0]: a free_poses protocol starts"),
+        ("options: {free_poses: true}\n", _REST, "at least one free rotation and one pose"),
+        ("options: {free_poses: true}\n", _REST + _POSE + _MOVE, "expected a rotation step"),
+        (
+            "options: {free_poses: true}\n",
+            _REST + "- {kind: rotation, duration_s: 2, rate_axis: +z, angle_deg: 90}\n" + _POSE,
+            "remove rate_axis and angle_deg",
+        ),
+        (
+            "options: {free_poses: true}\n",
+            _REST + _MOVE + "- {kind: static, duration_s: 3, gravity: +z}\n",
+            "unknown gravity; remove gravity",
+        ),
+        (
+            "options: {free_poses: true}\n",
+            _REST + "- {kind: rate, duration_s: 2, rate_axis: +z, rate_dps: 30}\n" + _POSE,
+            "expected a rotation step, got 'rate'",
+        ),
+    ],
+)
+def test_free_poses_protocol_errors_are_one_line(head: str, steps: str, message: str) -> None:
+    text = "name: free\nversion: 1\n" + head + "steps:\n" + steps
+    with pytest.raises(ConfigError) as exc:
+        protocols.parse(text, source="<free>")
+    assert message in str(exc.value) and str(exc.value).startswith("<free>: ")
+    assert "\n" not in str(exc.value)

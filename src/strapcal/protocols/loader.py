@@ -47,6 +47,27 @@ Generators keep schedules short; the loader expands them into plain steps:
     set-point, in the pose of the first inner step. ``{i}`` in labels and prompts is replaced by
     the 1-based repetition number and ``{t}`` by the set-point.
 
+Free hand-held schedules
+------------------------
+``options: {free_poses: true}`` declares that the recording holds *any number* of poses: the
+first static segment is the initial rest (whatever its length), every later static segment is a
+pose and the motion between two of them is a rotation. The steps must then be the template of
+such a session, checked on loading: a ``static`` first step (the initial rest), then free
+``rotation`` steps (no ``rate_axis``/``angle_deg``) alternating with ``static`` poses of unknown
+``gravity``, at least one of each, and no ``rate`` step::
+
+    options: {free_poses: true, min_static_s: 1}
+    steps:
+      - {kind: static, duration_s: 5, label: initial rest}
+      - repeat:
+          times: 12          # nominal: what the simulator records and the prompts list
+          steps:
+            - {kind: rotation, duration_s: 2, label: 'move {i}'}
+            - {kind: static, duration_s: 3, label: 'pose {i}'}
+
+The repetition count is only the nominal schedule; detection matches every pose of the recording
+(:mod:`strapcal.segment.detect`), so a pose count (``n_poses``) cannot be declared beside it.
+
 Every error is a :class:`~strapcal.errors.ConfigError` with a one-line message naming the source,
 the entry (``steps[3]`` or ``steps[3].repeat.steps[1]``), the bad key or value and the fix.
 """
@@ -464,6 +485,59 @@ def _expand(entries: Any, *, source: str, where: str) -> list[Step]:
     return out
 
 
+def _check_free_poses(options: Mapping[str, Any], steps: list[Step], *, source: str) -> None:
+    """Validate ``options.free_poses`` and the shape of a free hand-held schedule."""
+    if "free_poses" not in options:
+        return
+    flag = options["free_poses"]
+    if not isinstance(flag, bool):
+        raise _err(source, "options.free_poses", f"must be true or false, got {flag!r}")
+    if not flag:
+        return
+    if "n_poses" in options:
+        raise _err(
+            source,
+            "options.n_poses",
+            "a free_poses protocol takes any number of poses; remove n_poses",
+        )
+    if steps[0].kind != "static":
+        raise _err(
+            source,
+            "steps[0]",
+            f"a free_poses protocol starts with its initial rest (a static step), got "
+            f"{steps[0].kind!r}",
+        )
+    if len(steps) < 3:
+        raise _err(
+            source,
+            "steps",
+            "a free_poses protocol needs an initial rest, then at least one free rotation and "
+            "one pose",
+        )
+    for k, step in enumerate(steps[1:], start=1):
+        want = "rotation" if k % 2 else "static"
+        if step.kind != want:
+            raise _err(
+                source,
+                f"expanded step {k} ({step.label or step.kind})",
+                f"a free_poses protocol alternates free rotations and poses after the initial "
+                f"rest; expected a {want} step, got {step.kind!r}",
+            )
+        if step.kind == "rotation" and step.angle_deg is not None:
+            raise _err(
+                source,
+                f"expanded step {k} ({step.label or step.kind})",
+                "the rotations of a free_poses protocol are free motions; remove rate_axis "
+                "and angle_deg",
+            )
+        if step.kind == "static" and step.gravity is not None:
+            raise _err(
+                source,
+                f"expanded step {k} ({step.label or step.kind})",
+                "the poses of a free_poses protocol have unknown gravity; remove gravity",
+            )
+
+
 def _canonical(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {str(k): _canonical(value[k]) for k in sorted(value, key=str)}
@@ -533,6 +607,7 @@ def parse(yaml_text: str, *, source: str) -> Protocol:
     steps = _expand(doc["steps"], source=source, where="")
     if not steps:
         raise _err(source, "steps", "a protocol needs at least one step")
+    _check_free_poses(options, steps, source=source)
     return Protocol(
         name=name,
         version=version,

@@ -15,6 +15,11 @@ A protocol is an ordered list of steps. Each step is one of
     frame), between two static steps (Ferraris / hand-held protocols).
 
 Durations are nominal (seconds). ``temperature_c`` is an optional chamber set-point.
+
+A protocol whose option ``free_poses`` is true is a *free* hand-held schedule: an initial rest,
+then any number of poses joined by free rotations. Its steps are a nominal schedule (what the
+simulator records and the prompts show); detection takes every pose the recording has
+(:mod:`strapcal.protocols.loader` validates the shape, :mod:`strapcal.segment.detect` matches it).
 ``version`` is the protocol document's own version, bumped when its meaning changes.
 """
 
@@ -74,6 +79,11 @@ class Protocol:
     sensor: Literal["acc", "gyr", "both"] = "both"
     #: free-form extra settings of the protocol (e.g. minimum static time for hand-held recordings)
     options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def free_poses(self) -> bool:
+        """True for a free hand-held schedule (option ``free_poses``): any number of poses."""
+        return self.options.get("free_poses") is True
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (used for canonical hashing and for embedding in session tables)."""
