@@ -180,7 +180,8 @@ def test_unknown_sensor_model_derives_scale_from_data() -> None:
     rec = build(SIX_POSE, fs=FS)
     counts = samples_frame(rec, acc_scale=4096.0, gyr_scale=16.4)
     res = detect(counts, SIX, model=None, acc_unit="counts", gyr_unit="counts")
-    assert res.acc_scale == pytest.approx(4096.0, rel=0.01)
+    assert res.acc_scale == pytest.approx((4096.0,) * 3, rel=0.01)
+    assert res.acc_conversion == "data" and res.gyr_conversion == "data"
     assert accepted(res.segments)["step"].to_list() == list(range(6))
 
 

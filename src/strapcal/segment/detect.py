@@ -2,11 +2,23 @@
 
 Method
 ------
-1. Raw channels are converted with the sensor model's nominal conversion
-   (:mod:`strapcal.sensors`) to g and deg/s, so thresholds mean the same for duty cycle, volts,
-   counts and SI data. Without a known sensor model the accelerometer scale is taken from the
-   data (the median ``|acc|`` of the recording is 1 g, offset 0) and the gyro scale from its raw
-   unit (``deg/s`` or ``rad/s``; any other unit is used as if it were deg/s).
+1. Raw channels are converted to g and deg/s, so thresholds mean the same for duty cycle,
+   volts, counts and SI data: with the sensor model's nominal conversion
+   (:mod:`strapcal.sensors`) where the session declares one; else with the raw unit where it is
+   physical (``m/s^2``, ``g``; ``deg/s``, ``rad/s``; offset 0); else from the data, with no prior
+   on offset or scale. The windows where the raw accelerometer is quiet (steps 2-3 on the raw
+   data: a variance ratio to the noise floor does not depend on offset or scale) have means on
+   a sphere about the offset: a least-squares sphere through the means of those runs gives the
+   offset (centre) and the scale (radius, 1 g); with too few distinct poses for a centre (the
+   means do not span three dimensions) the offset is 0 and the median ``|acc|`` is 1 g
+   (``data_norm``). The gyro's offset is its median raw output where both triads are quiet; its
+   scale stays unknown, so gyro thresholds are in raw units: the smallest is half the raw
+   quantisation step instead of ``gyr_floor_dps``, and the turning threshold is
+   ``min_rate_noise_factor`` times the per-axis rest standard deviation instead of
+   ``min_rate_dps``. :class:`SegmentResult` records the conversion used and where it came from
+   (``acc_conversion``/``gyr_conversion``). The same motion recorded in SI units, signed counts
+   or unsigned counts gives the same static intervals. Saturation is judged only against rails
+   the sensor model declares, never guessed from the data.
 2. The centred moving variance over ``window_s`` (summed over the three axes of a triad) is
    computed with cumulative sums (O(n), no loop over samples).
 3. The noise floor of each triad's moving variance is estimated robustly and independently of the
@@ -16,7 +28,11 @@ Method
    on the lowest populated cluster, i.e. the rest noise; a quantile-type statistic, so a recording
    made longer with the same mix of still and moving time gives the same value). The threshold is
    ``threshold_factor`` times that floor (variance ratio), but never below
-   ``acc_floor_g^2``/``gyr_floor_dps^2`` (noise-free or heavily quantised data).
+   ``acc_floor_g^2``/``gyr_floor_dps^2`` (noise-free or heavily quantised data). In a *free*
+   hand-held session (protocol option ``free_poses``) the poses are held by hand, and the hand's
+   tremor, not the sensor noise, sets the gyro's still level: the gyro threshold is at least
+   ``threshold_factor`` times the median gyro moving variance over the samples after the initial
+   rest where the accelerometer is quiet (``threshold_source`` gets ``+held``).
 4. A sample is *quiet* for the gyro when its moving variance is below the gyro threshold plus
    ``(rate_rel_tol * |w - w_rest|)^2`` (a rate table's wobble grows with the rate). Runs of quiet
    gyro whose mean rate differs from the rest level ``w_rest`` (median gyro output over the quiet
@@ -30,9 +46,11 @@ Method
    Where the motion holds several turns with no still between them (or runs to the start or end
    of the recording), it is split into the spans where the window-mean rate exceeds
    ``min_rate_dps``; consecutive spans about the same axis (angle vectors within about 37 deg)
-   are strokes of one turn (a re-grip pause) and are merged. Rate plateaus are
-   segments of their own only when the protocol has rate steps; otherwise a steady turn is part
-   of a rotation.
+   are strokes of one turn (a re-grip pause) and are merged. In a free hand-held session the
+   motion between two stills is always one rotation (a free motion, whatever its axes). Rate
+   plateaus are segments of their own only when the protocol has rate steps; otherwise a steady
+   turn is part of a rotation. A rotation during which a sample touches a declared rail is
+   rejected ``saturated``: its gyro output cannot be integrated.
 7. Segments are matched to protocol steps (:mod:`strapcal.segment.match`). The nominal conversion
    can be far from a real unit's (the reference paper's ADXL202 reads 0.2-0.3 g off at 0 g), so a
    static pose's nominal direction may lie more than ``gravity_tol_deg`` from its commanded
@@ -46,7 +64,14 @@ Method
    sample at the sensor model's rails),
    ``moving`` (the trimmed segment's own variance exceeds ``moving_factor`` times the threshold:
    slow creep that windows do not see), ``unmatched`` or ``duplicate`` (a further segment
-   compatible with a step that another segment matched better).
+   compatible with a step that another segment matched better). Without a gyro scale
+   (step 1) no commanded rate or angle can be checked: rate plateaus match no step and any
+   rotation is compatible with any rotation step.
+   A free hand-held session is not aligned to its nominal steps: the first usable static segment
+   is the initial rest (whatever its length; step 0), every later one is pose ``k`` (label
+   ``pose k``, the ``k``-th nominal pose step, the last one beyond the nominal count), and the
+   rotation between two consecutive ones is ``move k``; nothing is ``duplicate``, only
+   rotations not between two consecutive poses are ``unmatched``.
 
 A recording with no usable segment is not an error here: its rows (possibly none) carry the
 reasons, and the fits downstream raise :class:`~strapcal.errors.FitError` naming what is missing.
@@ -55,14 +80,15 @@ units contradicting the sensor model) raises :class:`~strapcal.errors.InputError
 
 Output columns beyond the SEGMENTS contract: ``rot_angle_x_deg``, ``rot_angle_y_deg``,
 ``rot_angle_z_deg`` (integrated, bias-corrected gyro angle vector of a rotation, nominal deg),
-``rot_angle_deg`` (its component about the dominant axis), ``rot_axis`` (``x``/``y``/``z``) and
-``label`` (the matched step's label).
+``rot_angle_deg`` (its component about the dominant axis; the angles are null when the gyro's
+scale is unknown), ``rot_axis`` (``x``/``y``/``z``) and ``label`` (the matched step's label).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from typing import Any, Literal
 
 import numpy as np
@@ -78,6 +104,7 @@ from strapcal.segment.stats import NEffMethod, effective_sample_sizes, moving_me
 from strapcal.sensors import SensorModel
 
 __all__ = [
+    "PROTOCOL_SCALING",
     "SEGMENT_COLUMNS",
     "SegmentParams",
     "SegmentResult",
@@ -107,6 +134,11 @@ _REFINE_MIN_POSES = 3
 _REFINE_SPAN = 1.0
 
 
+#: :meth:`SegmentParams.for_protocol`: largest fraction of the protocol's shortest still or rate
+#: step that each duration setting may take.
+PROTOCOL_SCALING: dict[str, float] = {"window_s": 0.2, "margin_s": 0.1, "min_static_s": 0.3}
+
+
 @dataclass(frozen=True)
 class SegmentParams:
     """Settings of :func:`detect_segments` (validated on construction).
@@ -133,7 +165,12 @@ class SegmentParams:
     acc_floor_g, gyr_floor_dps
         Smallest threshold (moving standard deviation) whatever the data.
     min_rate_dps
-        A quiet gyro run turning faster than this (about the rest level) is a rate plateau.
+        A quiet gyro run turning faster than this (about the rest level) is a rate plateau; a
+        window-mean rate above it is turning (rotation spans).
+    min_rate_noise_factor
+        The same turning threshold when the gyro's scale is unknown (no sensor model, raw unit
+        not deg/s or rad/s): this many times the per-axis standard deviation of the gyro at
+        rest (module docstring, step 1).
     rate_rel_tol
         Allowed moving standard deviation of a plateau as a fraction of its rate.
     moving_factor
@@ -160,6 +197,7 @@ class SegmentParams:
     acc_floor_g: float = 2e-4
     gyr_floor_dps: float = 0.02
     min_rate_dps: float = 3.0
+    min_rate_noise_factor: float = 20.0
     rate_rel_tol: float = 0.01
     moving_factor: float = 4.0
     gravity_tol_deg: float = 25.0
@@ -177,6 +215,7 @@ class SegmentParams:
             "acc_floor_g",
             "gyr_floor_dps",
             "min_rate_dps",
+            "min_rate_noise_factor",
             "moving_factor",
             "gravity_tol_deg",
             "rate_tol_dps",
@@ -209,6 +248,43 @@ class SegmentParams:
                 f"segment params: n_eff_method must be 'ips' or 'ar1', got {self.n_eff_method!r}"
             )
 
+    @classmethod
+    def for_protocol(cls, protocol: Protocol, **overrides: Any) -> SegmentParams:
+        """Settings scaled to ``protocol``'s shortest still or rate step (one rule).
+
+        Each of ``window_s``, ``margin_s`` and ``min_static_s`` is its default, but at most the
+        fraction :data:`PROTOCOL_SCALING` (window 1/5, margin 1/10, minimum 0.3) of the shortest
+        ``static``/``rate`` step's nominal duration: the defaults hold for steps of 1.25 s and
+        more, and the reference paper's 1 s poses get a 0.2 s window, 0.1 s margins and a 0.3 s
+        minimum. A field given in ``overrides`` is used as given (not scaled); every other field
+        is its default. A protocol with no still or rate step gets the defaults.
+
+        Examples
+        --------
+        >>> from strapcal import protocols
+        >>> p = SegmentParams.for_protocol(protocols.get("eighteen_position"))
+        >>> round(p.window_s, 6), round(p.margin_s, 6), round(p.min_static_s, 6)
+        (0.2, 0.1, 0.3)
+        >>> SegmentParams.for_protocol(protocols.get("handheld")) == SegmentParams()
+        True
+        """
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ConfigError(
+                f"segment params: unknown field {unknown[0]!r}; valid: {', '.join(sorted(names))}"
+            )
+        durations = [st.duration_s for st in protocol.steps if st.kind in ("static", "rate")]
+        values: dict[str, Any] = {}
+        if durations:
+            shortest = min(durations)
+            for name, fraction in PROTOCOL_SCALING.items():
+                if name not in overrides:
+                    default = next(f.default for f in fields(cls) if f.name == name)
+                    values[name] = min(float(default), fraction * shortest)  # type: ignore[arg-type]
+        values.update(overrides)
+        return cls(**values)
+
 
 @dataclass(frozen=True)
 class SegmentResult:
@@ -219,26 +295,38 @@ class SegmentResult:
     segments
         One row per segment, columns :data:`SEGMENT_COLUMNS`, sorted by start.
     acc_threshold_g, gyr_threshold_dps
-        Thresholds used, as moving standard deviations (triad root-sum-square).
+        Thresholds used, as moving standard deviations (triad root-sum-square). The gyro's is in
+        raw units (about the rest level) when ``gyr_conversion`` is ``data``.
     threshold_source
-        ``initial_rest``, ``robust`` or ``fixed``.
+        ``initial_rest``, ``robust`` or ``fixed``; ``+held`` appended where a free hand-held
+        session's held poses raised the gyro threshold (module docstring, step 3).
     acc_scale, acc_offset
-        Nominal accelerometer conversion used (raw per g, raw at 0 g).
+        Accelerometer conversion used, per axis (raw per g; raw at 0 g).
     gyr_scale, gyr_offset
-        Nominal gyro conversion used (raw per deg/s, raw at rest).
+        Gyro conversion used, per axis (raw per deg/s, ``None`` when unknown; raw at rest).
+    acc_conversion, gyr_conversion
+        Where each conversion came from: ``sensor_model``, ``raw_unit`` (a physical raw unit
+        with no sensor model: offset 0) or ``data`` (derived from the recording, module
+        docstring, step 1: the accelerometer's centre and radius from its still means, the
+        gyro's offset from its rest level and no scale).
+    gyr_min_rate
+        Turning threshold used (deg/s; raw units when ``gyr_conversion`` is ``data``).
     gyr_rest_dps
-        Rest level of the nominally converted gyro (per axis), removed before rate matching.
+        Rest level of the converted gyro (per axis), removed before rate matching.
     """
 
     segments: pl.DataFrame
     acc_threshold_g: float
     gyr_threshold_dps: float
     threshold_source: str
-    acc_scale: float
-    acc_offset: float
-    gyr_scale: float
-    gyr_offset: float
+    acc_scale: tuple[float, float, float]
+    acc_offset: tuple[float, float, float]
+    gyr_scale: tuple[float, float, float] | None
+    gyr_offset: tuple[float, float, float]
     gyr_rest_dps: tuple[float, float, float]
+    acc_conversion: str = "sensor_model"
+    gyr_conversion: str = "sensor_model"
+    gyr_min_rate: float = 3.0
 
 
 def robust_floor(
@@ -295,14 +383,66 @@ class _Seg:
     saturated: bool = False
 
 
+@dataclass(frozen=True)
+class _Conversion:
+    """Conversion of one recording's raw channels to g and deg/s (module docstring, step 1)."""
+
+    acc_offset: Array
+    acc_scale: Array
+    gyr_offset: Array
+    gyr_scale: Array | None  # None: unknown, the gyro stays in raw units about its rest level
+    acc_rails: tuple[float, float]
+    gyr_rails: tuple[float, float]
+    acc_source: str
+    gyr_source: str
+
+
+#: Smallest ratio of the least to the largest spread of the still means for a sphere fit.
+_SPHERE_SPAN = 0.1
+#: Largest rms distance of the still means from the fitted sphere, as a fraction of its radius.
+_SPHERE_RMS = 0.1
+
+
+def _three(value: Any) -> Array:
+    """A per-axis copy of a conversion term given as one number or three."""
+    return np.broadcast_to(np.asarray(value, dtype=np.float64), (3,)).copy()
+
+
+def _fit_sphere(points: Array) -> tuple[Array, float] | None:
+    """Centre and radius of the sphere through ``points`` (linear least squares), or ``None``
+    when they do not span three dimensions or do not lie on a sphere."""
+    if points.shape[0] < 4:
+        return None
+    d = points - points.mean(axis=0)
+    sv = np.linalg.svd(d, compute_uv=False)
+    if not sv[0] > 0 or sv[-1] < _SPHERE_SPAN * sv[0]:
+        return None
+    design = np.concatenate([2.0 * points, np.ones((points.shape[0], 1))], axis=1)
+    sol, *_ = np.linalg.lstsq(design, np.sum(points * points, axis=1), rcond=None)
+    centre = sol[:3]
+    r2 = float(sol[3] + centre @ centre)
+    if not math.isfinite(r2) or r2 <= 0:
+        return None
+    radius = math.sqrt(r2)
+    resid = np.linalg.norm(points - centre, axis=1) - radius
+    if float(np.sqrt(np.mean(resid * resid))) > _SPHERE_RMS * radius:
+        return None
+    return centre, radius
+
+
 def _conversions(
     acc_raw: Array,
+    gyr_raw: Array,
     *,
     sensor_model: SensorModel | None,
     acc_raw_unit: str,
     gyr_raw_unit: str,
-) -> tuple[float, float, float, float, tuple[float, float], tuple[float, float]]:
-    """(acc offset, acc scale, gyr offset, gyr scale, acc rails, gyr rails)."""
+    still: Callable[[], tuple[NDArray[np.bool_], NDArray[np.bool_], int]],
+) -> _Conversion:
+    """The conversion used for detection: the sensor model's, a physical raw unit's, or one
+    derived from the data (module docstring, step 1). ``still()`` gives the bootstrap masks
+    ``(acc quiet, both quiet, window)`` on the raw data, computed only when needed."""
+    inf = (-math.inf, math.inf)
     if sensor_model is not None:
         for group, unit, conv in (
             ("acc", acc_raw_unit, sensor_model.acc),
@@ -315,29 +455,78 @@ def _conversions(
                     "or its sensor_model"
                 )
         a, g = sensor_model.acc, sensor_model.gyr
-        return (
-            a.offset,
-            a.scale,
-            g.offset,
-            g.scale,
+        return _Conversion(
+            _three(a.offset),
+            _three(a.scale),
+            _three(g.offset),
+            _three(g.scale),
             (a.rail_low, a.rail_high),
             (g.rail_low, g.rail_high),
+            "sensor_model",
+            "sensor_model",
         )
-    if acc_raw_unit == "m/s^2":
-        acc_scale = G0
-    elif acc_raw_unit == "g":
-        acc_scale = 1.0
-    else:
-        norm = np.sqrt(np.sum(acc_raw * acc_raw, axis=1))
-        acc_scale = float(np.median(norm))
-        if not math.isfinite(acc_scale) or acc_scale <= 0:
-            raise InputError(
-                f"accelerometer data in {acc_raw_unit!r} with no sensor model: the median |acc| "
-                "is zero, so no scale can be derived; declare the session's sensor_model"
+    acc_units = {"m/s^2": G0, "g": 1.0}
+    gyr_units = {"deg/s": 1.0, "rad/s": math.pi / 180.0}
+    acc_off, gyr_off = np.zeros(3), np.zeros(3)
+    acc_src = gyr_src = "raw_unit"
+    acc_scale = np.full(3, acc_units.get(acc_raw_unit, 0.0))
+    gyr_unit = gyr_units.get(gyr_raw_unit)
+    gyr_scale = None if gyr_unit is None else np.full(3, gyr_unit)
+    if acc_raw_unit not in acc_units or gyr_scale is None:
+        quiet_a, quiet_both, window = still()
+        if acc_raw_unit not in acc_units:
+            means = np.array(
+                [acc_raw[s:e].mean(axis=0) for s, e in _runs(quiet_a) if e - s >= window]
+            ).reshape(-1, 3)
+            sphere = _fit_sphere(means)
+            if sphere is not None:
+                acc_off, acc_scale = sphere[0], np.full(3, sphere[1])
+                acc_src = "data"
+            else:  # too few distinct still poses for a centre: offset 0, median |acc| is 1 g
+                norm = float(np.median(np.sqrt(np.sum(acc_raw * acc_raw, axis=1))))
+                acc_scale = np.full(3, norm)
+                acc_src = "data_norm"
+                if not math.isfinite(norm) or norm <= 0:
+                    raise InputError(
+                        f"accelerometer data in {acc_raw_unit!r} with no sensor model: too few "
+                        "distinct still poses to find its centre and the median |acc| is zero; "
+                        "declare the session's sensor_model"
+                    )
+        if gyr_scale is None:
+            sub = quiet_both if np.any(quiet_both) else quiet_a
+            gyr_off = np.median(gyr_raw[sub] if np.any(sub) else gyr_raw, axis=0)
+            gyr_src = "data"
+    return _Conversion(acc_off, acc_scale, gyr_off, gyr_scale, inf, inf, acc_src, gyr_src)
+
+
+def _quantum(x: Array) -> float:
+    """Smallest step between distinct values of any column of ``x`` (0 when constant)."""
+    steps = [np.diff(np.unique(col)) for col in x.T]
+    pos = [float(st[st > 0].min()) for st in steps if np.any(st > 0)]
+    return min(pos) if pos else 0.0
+
+
+def _floors(
+    va: Array, vg: Array, *, mode: str, rest_s: Any, protocol: Protocol, fs: float, window: int
+) -> tuple[float, float]:
+    """Noise floors of the summed moving variances (module docstring, step 3)."""
+    n = va.shape[0]
+    if mode == "initial_rest":
+        if not isinstance(rest_s, int | float) or rest_s <= 0:
+            raise ConfigError(
+                f"segment params: threshold 'initial_rest' but protocol {protocol.name!r} "
+                "declares no options.initial_rest_s; use threshold 'auto' or 'robust'"
             )
-    gyr_scale = math.pi / 180.0 if gyr_raw_unit == "rad/s" else 1.0
-    inf = (-math.inf, math.inf)
-    return 0.0, acc_scale, 0.0, gyr_scale, inf, inf
+        stop = min(n, int(round(float(rest_s) * fs)) - window // 2)
+        lo = window // 2
+        if stop - lo < window:
+            raise InputError(
+                f"protocol {protocol.name!r}: initial rest of {rest_s} s is shorter than "
+                "two detection windows; use threshold 'robust'"
+            )
+        return float(np.median(va[lo:stop])), float(np.median(vg[lo:stop]))
+    stride = max(1, window // 4)  # the moving variance is smooth over a window
+    return robust_floor(va[::stride]), robust_floor(vg[::stride])
 
 
 def _check_samples(samples: pl.DataFrame, sample_rate_hz: float, window: int) -> None:
@@ -369,12 +558,15 @@ def _score_matrix(
     gyr: Array,
     rest: Array,
     params: SegmentParams,
+    gyr_known: bool,
 ) -> Array:
     """Pair scores (see :mod:`strapcal.segment.match`), ``-inf`` where incompatible.
 
     Quality ``q = 1 - (err / tol)^2`` with ``err`` the angle between commanded gravity and the
     nominal mean acceleration (static), the rate vector error after removing the rest level
     (rate) or the integrated angle vector error (rotation); unknown commands give ``q = 1``.
+    Without a gyro scale (``gyr_known`` false) no commanded rate can be checked (rate plateaus
+    match nothing) and every rotation is compatible with every rotation step.
     """
     n, m = len(segs), len(steps)
     kind = np.array([c.kind for c in segs])
@@ -400,6 +592,8 @@ def _score_matrix(
     still_step = (st_kind == "static") | (
         (st_kind == "rate") & (np.abs(rate_dps) < params.min_rate_dps)
     )
+    if not gyr_known:
+        rate_dps = np.where(still_step, 0.0, np.nan)  # a commanded rate cannot be checked
     q = np.full((n, m), -np.inf)
     # static segments vs still steps: angle between gravity and the mean acceleration
     cosang = np.clip(acc_dir @ np.nan_to_num(gravity).T, -1.0, 1.0)
@@ -418,7 +612,8 @@ def _score_matrix(
     q = np.where(ok, q_rate, q)
     # rotations vs rotation steps: integrated angle vector error
     known = np.array(
-        [st.angle_deg is not None and st.rate_axis is not None for st in steps], dtype=bool
+        [gyr_known and st.angle_deg is not None and st.rate_axis is not None for st in steps],
+        dtype=bool,
     )
     ang_deg = np.array([float(st.angle_deg or 0.0) for st in steps])
     cmd_a = axis * ang_deg[:, None]
@@ -519,11 +714,41 @@ def detect_segments(
     t = samples["t"].to_numpy().astype(np.float64)
     acc_raw = samples.select(ACC).to_numpy().astype(np.float64)
     gyr_raw = samples.select(GYR).to_numpy().astype(np.float64)
-    a_off, a_scale, g_off, g_scale, a_rails, g_rails = _conversions(
-        acc_raw, sensor_model=sensor_model, acc_raw_unit=acc_raw_unit, gyr_raw_unit=gyr_raw_unit
+    mode: str = params.threshold
+    rest_s = protocol.options.get("initial_rest_s")
+    if mode == "auto":
+        mode = "initial_rest" if isinstance(rest_s, int | float) and rest_s > 0 else "robust"
+    free = protocol.free_poses
+
+    def still_raw() -> tuple[NDArray[np.bool_], NDArray[np.bool_], int]:
+        # the thresholds below, on the raw data: moving variances are offset-free and their
+        # ratio to the noise floor does not depend on the scale
+        _, v_raw = moving_mean_var(np.concatenate([acc_raw, gyr_raw], axis=1), window=window)
+        va_r, vg_r = v_raw[:, :3].sum(axis=1), v_raw[:, 3:].sum(axis=1)
+        fa, fg = _floors(
+            va_r,
+            vg_r,
+            mode="robust" if mode == "fixed" else mode,
+            rest_s=rest_s,
+            protocol=protocol,
+            fs=fs,
+            window=window,
+        )
+        qa = va_r <= fa * params.threshold_factor
+        return qa, qa & (vg_r <= fg * params.threshold_factor), window
+
+    conv = _conversions(
+        acc_raw,
+        gyr_raw,
+        sensor_model=sensor_model,
+        acc_raw_unit=acc_raw_unit,
+        gyr_raw_unit=gyr_raw_unit,
+        still=still_raw,
     )
-    acc = (acc_raw - a_off) / a_scale  # g
-    gyr = (gyr_raw - g_off) / g_scale  # deg/s
+    gyr_known = conv.gyr_scale is not None
+    acc = (acc_raw - conv.acc_offset) / conv.acc_scale  # g
+    gyr_scale = conv.gyr_scale if conv.gyr_scale is not None else np.ones(3)
+    gyr = (gyr_raw - conv.gyr_offset) / gyr_scale  # deg/s (raw units when unknown)
 
     m6, v6 = moving_mean_var(np.concatenate([acc, gyr], axis=1), window=window)
     mg = m6[:, 3:]
@@ -531,37 +756,46 @@ def detect_segments(
     vg = v6[:, 3:].sum(axis=1)
 
     # --- thresholds (variance of the moving window, summed over a triad) ---
-    mode: str = params.threshold
-    rest_s = protocol.options.get("initial_rest_s")
-    if mode == "auto":
-        mode = "initial_rest" if isinstance(rest_s, int | float) and rest_s > 0 else "robust"
+    # with no gyro scale the smallest gyro threshold is half its quantisation step
+    gyr_floor = params.gyr_floor_dps if gyr_known else 0.5 * _quantum(gyr_raw)
     if mode == "fixed":
         thr_a = float(params.acc_threshold_g or 0.0) ** 2
         thr_g = float(params.gyr_threshold_dps or 0.0) ** 2
+        floor_g = thr_g / params.threshold_factor
     else:
-        if mode == "initial_rest":
-            if not isinstance(rest_s, int | float) or rest_s <= 0:
-                raise ConfigError(
-                    f"segment params: threshold 'initial_rest' but protocol {protocol.name!r} "
-                    "declares no options.initial_rest_s; use threshold 'auto' or 'robust'"
-                )
-            stop = min(n, int(round(float(rest_s) * fs)) - window // 2)
-            lo = window // 2
-            if stop - lo < window:
-                raise InputError(
-                    f"protocol {protocol.name!r}: initial rest of {rest_s} s is shorter than "
-                    "two detection windows; use threshold 'robust'"
-                )
-            floor_a = float(np.median(va[lo:stop]))
-            floor_g = float(np.median(vg[lo:stop]))
-        else:
-            stride = max(1, window // 4)  # the moving variance is smooth over a window
-            floor_a = robust_floor(va[::stride])
-            floor_g = robust_floor(vg[::stride])
+        floor_a, floor_g = _floors(
+            va, vg, mode=mode, rest_s=rest_s, protocol=protocol, fs=fs, window=window
+        )
         thr_a = max(floor_a * params.threshold_factor, params.acc_floor_g**2)
-        thr_g = max(floor_g * params.threshold_factor, params.gyr_floor_dps**2)
+        thr_g = max(floor_g * params.threshold_factor, gyr_floor**2)
+    min_rate = (
+        params.min_rate_dps
+        if gyr_known
+        else params.min_rate_noise_factor * max(math.sqrt(floor_g / 3.0), gyr_floor)
+    )
 
     quiet_a = va <= thr_a
+    source = mode
+    min_static_s = params.min_static_s
+    opt_min = protocol.options.get("min_static_s")
+    if isinstance(opt_min, int | float) and opt_min > min_static_s:
+        min_static_s = float(opt_min)
+    margin = int(round(params.margin_s * fs))
+    min_len = max(2, int(math.ceil(min_static_s * fs)))
+    if free and mode != "fixed":
+        # poses held by hand: the tremor, not the sensor noise, sets the gyro's still level;
+        # it is the median gyro variance while the accelerometer is still after the initial rest
+        rest_runs = [
+            (s0, e0) for s0, e0 in _runs(quiet_a & (vg <= thr_g)) if e0 - s0 >= min_len + 2 * margin
+        ]
+        after = quiet_a.copy()
+        after[: rest_runs[0][1] if rest_runs else 0] = False
+        if np.any(after):
+            held = float(np.median(vg[after]))
+            if held * params.threshold_factor > thr_g:
+                thr_g = held * params.threshold_factor
+                source = f"{mode}+held"
+
     quiet_both = quiet_a & (vg <= thr_g)
     sub = quiet_both[:: max(1, window // 4)]
     rest = np.median(gyr[:: max(1, window // 4)][sub], axis=0) if np.any(sub) else np.zeros(3)
@@ -569,19 +803,13 @@ def detect_segments(
     quiet_g = vg <= thr_g + (params.rate_rel_tol * rate_mag) ** 2
 
     # --- candidate plateaus ---
-    min_static_s = params.min_static_s
-    opt_min = protocol.options.get("min_static_s")
-    if isinstance(opt_min, int | float) and opt_min > min_static_s:
-        min_static_s = float(opt_min)
-    margin = int(round(params.margin_s * fs))
-    min_len = max(2, int(math.ceil(min_static_s * fs)))
     has_rate_steps = any(st.kind == "rate" for st in protocol.steps)
     cands: list[_Seg] = []
     for s, e in _runs(quiet_g):
         if e - s < window:
             continue
         w_run = gyr[s:e].mean(axis=0) - rest
-        if float(np.linalg.norm(w_run)) > params.min_rate_dps:
+        if float(np.linalg.norm(w_run)) > min_rate:
             if has_rate_steps:  # otherwise a steady turn, part of a rotation
                 cands.append(_Seg("rate", int(s), int(e)))
             continue
@@ -600,7 +828,7 @@ def detect_segments(
 
     # --- rotations: the motion between still segments (or a still and the recording's edge) ---
     anchors = [c for c in cands if c.reason is None and (c.kind == "static" or has_rate_steps)]
-    turning = rate_mag > params.min_rate_dps  # smoothed (window-mean) rate off the rest level
+    turning = rate_mag > min_rate  # smoothed (window-mean) rate off the rest level
     rots: list[_Seg] = []
     bounds: list[tuple[_Seg | None, _Seg | None]] = list(
         zip([None, *anchors], [*anchors, None], strict=True)
@@ -614,11 +842,6 @@ def detect_segments(
         r1 = b.run0 if b is not None else n
         if r1 - r0 < 2:
             continue
-        spans = [
-            (int(r0 + s0), int(r0 + s1))
-            for s0, s1 in _runs(turning[r0:r1])
-            if s1 - s0 >= window // 2
-        ]
         ref = [c for c in (a, b) if c is not None]
         bias = np.mean([gyr[c.i0 : c.i1].mean(axis=0) for c in ref], axis=0)
 
@@ -628,29 +851,37 @@ def detect_segments(
             dt = np.diff(t[lo:hi])
             return np.sum(0.5 * (wv[1:] + wv[:-1]) * dt[:, None], axis=0)  # trapezoid, deg
 
-        # strokes of one turn (a re-grip pause) share the turning axis: merge them; a change of
-        # axis starts a new motion
         merged: list[tuple[int, int, Array]] = []
-        for s0, s1 in spans:
-            ang = integrate(s0, s1)
-            if merged:
-                p0, _, pang = merged[-1]
-                den = float(np.linalg.norm(pang) * np.linalg.norm(ang))
-                if den > 0 and float(pang @ ang) / den > 0.8:
-                    merged[-1] = (p0, s1, integrate(p0, s1))
-                    continue
-            merged.append((s0, s1, ang))
-        if a is not None and b is not None and len(merged) <= 1:
-            merged = [(r0, r1, integrate(r0, r1))]  # one turn between stills: all of the motion
+        if free and a is not None and b is not None:
+            merged = [(r0, r1, integrate(r0, r1))]  # a free motion from one pose to the next
+        else:
+            spans = [
+                (int(r0 + s0), int(r0 + s1))
+                for s0, s1 in _runs(turning[r0:r1])
+                if s1 - s0 >= window // 2
+            ]
+            # strokes of one turn (a re-grip pause) share the turning axis: merge them; a change
+            # of axis starts a new motion
+            for s0, s1 in spans:
+                ang = integrate(s0, s1)
+                if merged:
+                    p0, _, pang = merged[-1]
+                    den = float(np.linalg.norm(pang) * np.linalg.norm(ang))
+                    if den > 0 and float(pang @ ang) / den > 0.8:
+                        merged[-1] = (p0, s1, integrate(p0, s1))
+                        continue
+                merged.append((s0, s1, ang))
+            if a is not None and b is not None and len(merged) <= 1:
+                merged = [(r0, r1, integrate(r0, r1))]  # one turn between stills: all of it
         for s0, s1, ang in merged:
             rot = _Seg("rotation", s0, s1, angle=ang)
             rot.run0, rot.run1 = s0, s1
             rots.append(rot)
     segs = sorted(cands + rots, key=lambda c: (c.i0, c.i1))
 
-    # --- saturation and creep ---
-    a_lo, a_hi = a_rails
-    g_lo, g_hi = g_rails
+    # --- saturation (declared rails only) and creep ---
+    a_lo, a_hi = conv.acc_rails
+    g_lo, g_hi = conv.gyr_rails
     for c in segs:
         ar, gr = acc_raw[c.i0 : c.i1], gyr_raw[c.i0 : c.i1]
         c.saturated = bool(
@@ -674,41 +905,19 @@ def detect_segments(
                 c.reason = "moving"
 
     # --- matching ---
-    order = [c for c in segs if c.reason != "too_short"]
     steps = protocol.steps
-    if order and steps:
-        score = _score_matrix(order, steps, acc=acc, gyr=gyr, rest=rest, params=params)
-        pairs = align(score)
-        # step 7: match again with the acceleration corrected per axis from the matched poses
-        for _ in range(_REFINE_PASSES):
-            corr = _match_correction(order, pairs, steps, acc=acc)
-            if corr is None:
-                break
-            acc_c = (acc - corr[0]) / corr[1]
-            score = _score_matrix(order, steps, acc=acc_c, gyr=gyr, rest=rest, params=params)
-            new_pairs = align(score)
-            if new_pairs == pairs:
-                break
-            pairs = new_pairs
-        for i, k in pairs:
-            order[i].step = k
-            order[i].label = steps[k].label or None
-        matched_idx = [i for i, _ in pairs]
-        for i, c in enumerate(order):
-            if c.step is not None or c.reason is not None:
-                continue
-            before = [j for j in matched_idx if j < i]
-            after = [j for j in matched_idx if j > i]
-            near = ([before[-1]] if before else []) + ([after[0]] if after else [])
-            dup = any(
-                order[j].step is not None and np.isfinite(score[i, order[j].step or 0])
-                for j in near
-            )
-            c.reason = "duplicate" if dup else "unmatched"
+    if free:
+        _match_free(segs, steps)
     else:
-        for c in order:
-            if c.reason is None:
-                c.reason = "unmatched"
+        _match_schedule(
+            segs,
+            steps,
+            acc=acc,
+            gyr=gyr,
+            rest=rest,
+            params=params,
+            gyr_known=gyr_known,
+        )
 
     frame = _frame(
         segs,
@@ -718,18 +927,108 @@ def detect_segments(
         gyr_raw=gyr_raw,
         steps=steps,
         method=params.n_eff_method,
+        angles=gyr_known,
     )
+
+    def vec(x: Array) -> tuple[float, float, float]:
+        return (float(x[0]), float(x[1]), float(x[2]))
+
     return SegmentResult(
         segments=frame,
         acc_threshold_g=math.sqrt(thr_a),
         gyr_threshold_dps=math.sqrt(thr_g),
-        threshold_source=mode,
-        acc_scale=a_scale,
-        acc_offset=a_off,
-        gyr_scale=g_scale,
-        gyr_offset=g_off,
-        gyr_rest_dps=(float(rest[0]), float(rest[1]), float(rest[2])),
+        threshold_source=source,
+        acc_scale=vec(conv.acc_scale),
+        acc_offset=vec(conv.acc_offset),
+        gyr_scale=None if conv.gyr_scale is None else vec(conv.gyr_scale),
+        gyr_offset=vec(conv.gyr_offset),
+        gyr_rest_dps=vec(rest),
+        acc_conversion=conv.acc_source,
+        gyr_conversion=conv.gyr_source,
+        gyr_min_rate=min_rate,
     )
+
+
+def _match_schedule(
+    segs: list[_Seg],
+    steps: tuple[Step, ...],
+    *,
+    acc: Array,
+    gyr: Array,
+    rest: Array,
+    params: SegmentParams,
+    gyr_known: bool,
+) -> None:
+    """Align the segments to a fixed schedule (step 7); sets ``step``, ``label``, ``reason``."""
+    order = [c for c in segs if c.reason != "too_short"]
+    if not (order and steps):
+        for c in order:
+            if c.reason is None:
+                c.reason = "unmatched"
+        return
+
+    def scores(a: Array) -> Array:
+        return _score_matrix(
+            order,
+            steps,
+            acc=a,
+            gyr=gyr,
+            rest=rest,
+            params=params,
+            gyr_known=gyr_known,
+        )
+
+    score = scores(acc)
+    pairs = align(score)
+    # step 7: match again with the acceleration corrected per axis from the matched poses
+    for _ in range(_REFINE_PASSES):
+        corr = _match_correction(order, pairs, steps, acc=acc)
+        if corr is None:
+            break
+        score = scores((acc - corr[0]) / corr[1])
+        new_pairs = align(score)
+        if new_pairs == pairs:
+            break
+        pairs = new_pairs
+    for i, k in pairs:
+        order[i].step = k
+        order[i].label = steps[k].label or None
+    matched_idx = [i for i, _ in pairs]
+    for i, c in enumerate(order):
+        if c.step is not None or c.reason is not None:
+            continue
+        before = [j for j in matched_idx if j < i]
+        after = [j for j in matched_idx if j > i]
+        near = ([before[-1]] if before else []) + ([after[0]] if after else [])
+        dup = any(
+            order[j].step is not None and np.isfinite(score[i, order[j].step or 0]) for j in near
+        )
+        c.reason = "duplicate" if dup else "unmatched"
+
+
+def _match_free(segs: list[_Seg], steps: tuple[Step, ...]) -> None:
+    """Match a free hand-held session (module docstring, step 7): the first usable static
+    segment is the initial rest, every later one pose ``k``, the motion between two consecutive
+    ones rotation ``k``; nothing is a duplicate."""
+    still = [k for k, st in enumerate(steps) if st.kind == "static"]
+    moves = [k for k, st in enumerate(steps) if st.kind == "rotation"]
+    poses = [c for c in segs if c.kind == "static" and c.reason is None]
+    ends = {c.run1: j for j, c in enumerate(poses)}
+    starts = {c.run0: j for j, c in enumerate(poses)}
+    for j, c in enumerate(poses):
+        c.step = still[min(j, len(still) - 1)]
+        c.label = (steps[0].label or "initial rest") if j == 0 else f"pose {j}"
+    for c in segs:
+        if c.kind != "rotation":
+            if c.reason is None and c.step is None:
+                c.reason = "unmatched"
+            continue
+        j0, j1 = ends.get(c.run0), starts.get(c.run1)
+        if j0 is not None and j1 == j0 + 1:
+            c.step = moves[min(j0, len(moves) - 1)]
+            c.label = f"move {j1}"
+        elif c.reason is None:
+            c.reason = "unmatched"
 
 
 def _first(samples: pl.DataFrame, col: str) -> str:
@@ -748,6 +1047,7 @@ def _frame(
     gyr_raw: Array,
     steps: tuple[Step, ...],
     method: NEffMethod,
+    angles: bool = True,
 ) -> pl.DataFrame:
     unit, session = _first(samples, "unit"), _first(samples, "session")
     temp = (
@@ -803,10 +1103,10 @@ def _frame(
         rows["saturated"].append(c.saturated)
         rows["rejected"].append(c.reason)
         if c.angle is not None:
-            for j, a in enumerate(AXES):
-                rows[f"rot_angle_{a}_deg"].append(float(c.angle[j]))
             dom = int(np.argmax(np.abs(c.angle)))
-            rows["rot_angle_deg"].append(float(c.angle[dom]))
+            for j, a in enumerate(AXES):  # no gyro scale: no angle in degrees
+                rows[f"rot_angle_{a}_deg"].append(float(c.angle[j]) if angles else None)
+            rows["rot_angle_deg"].append(float(c.angle[dom]) if angles else None)
             rows["rot_axis"].append(AXES[dom])
         else:
             for a in AXES:
