@@ -20,6 +20,15 @@
 
    The residuals are taken in the tangent plane of ``u_{k+1}`` (2 rows per motion; the radial
    part is second order).
+   Start: ``T = s I`` with the scalar scale ``s`` found from the data, so that ``w_o`` may be in
+   any linear unit -- deg/s of a nominal conversion that is off by any factor, rad/s, or raw
+   counts minus a rest offset (:func:`_scale_start`): each motion's gravity turn
+   ``angle(u_k, u_{k+1})`` is a lower bound of its rotation angle, and the integrated magnitude
+   of its rates gives an upper bound in the rates' unit, so their ratio bounds ``s`` from below;
+   the direction residual of ``T = s I`` is then minimised over a log grid of ``s`` above that
+   bound. Gauss-Newton from ``T = I`` alone fails once the unit is off by a factor of about 1.3
+   to 2 (it did on a real recording converted with 0.75 and 1.7 times the true scale); from the
+   search it reaches the same optimum from any unit.
 4. Joint refinement: Gauss-Newton (Levenberg-damped) over all the unknowns at once -- the free
    accelerometer parameters, ``T`` and ``b_g`` -- on all the residuals: the pose norms
    ``|F^p_k| - g``, the static gyro mean ``b_g + mean(w_o)`` and the directions ``r_k``, weighted
@@ -37,12 +46,19 @@
 
 Motions that contain saturated gyro samples are dropped and reported. Observability of ``T`` is
 the rank and conditioning of the whitened direction Jacobian; undetermined parameters are null.
+
+Failure is loud: a gyro that the recording cannot determine (too few unsaturated motions, motions
+that turn gravity too little to fix the scale), a joint fit that does not converge, and one whose
+residuals are far outside the noise model (:data:`MISFIT_RMS_RATIO`) raise
+:class:`~strapcal.errors.FitError` with the reason -- or, with ``require_gyro=False``, return the
+accelerometer norm fit with every gyro parameter null and the reason in
+:attr:`HandheldFit.gyr_reason` (see :func:`fit_handheld`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -50,7 +66,7 @@ import numpy as np
 import polars as pl
 from numpy.typing import ArrayLike, NDArray
 
-from strapcal.errors import FitError
+from strapcal.errors import ConfigError, FitError
 from strapcal.fit import residuals as res
 from strapcal.fit.ferraris import affine_to_gyr_params
 from strapcal.fit.triad import TriadFit, fit_acc_triad
@@ -202,14 +218,103 @@ def _joint_acc(
     )
 
 
+#: A motion enters the scale search when it turns the gravity direction by at least this [deg].
+SCALE_TURN_DEG = 10.0
+#: The gyro scale is determinable when at least this many motions turn gravity by
+#: :data:`SCALE_TURN_DEG` or more, and by :data:`MIN_TOTAL_TURN_DEG` in total.
+MIN_SCALE_MOTIONS = 3
+MIN_TOTAL_TURN_DEG = 90.0
+#: Fewest usable (unsaturated) motions between poses for the gyro fit.
+MIN_MOTIONS = 5
+#: Misfit bound: the fit fails when the RMS of its whitened residuals exceeds this many times the
+#: noise model's (reduced chi-square above its square). See :func:`fit_handheld`.
+MISFIT_RMS_RATIO = 100.0
+#: Relative step of the scale search grid (in log scale) and its span around the lower bound.
+_GRID_STEP = 0.05
+_SPAN_BELOW, _SPAN_ABOVE = 1.5, 8.0
+_SEARCH_BLOCKS = 64  # rotation increments per motion in the search (block sums of the rates)
+
+
+def _scale_start(
+    rates: Array, dt: Array, u0: Array, u1: Array, *, stated: bool
+) -> tuple[float, str | None]:
+    """Scalar gyro scale ``s`` (deg/s per unit of the rates) to start the joint fit at ``T = s I``.
+
+    Each motion turns the gravity direction by ``theta_k = angle(u_k, u_{k+1})``, a lower bound of
+    its rotation angle, while the integrated magnitude of its bias-corrected rates,
+    ``A_k = sum_i |w_i| dt_i``, bounds the same angle from above in the rates' own unit: so
+    ``s >= theta_k / A_k`` for every motion. The second largest ratio over the motions that turn
+    gravity by :data:`SCALE_TURN_DEG` or more (one bad motion cannot lift it) is the lower bound
+    ``s_lo``; the direction residual of ``T = s I``, ``sum_k |u_{k+1} - R_k(s)^T u_k|^2`` (bounded:
+    at most 4 per motion, so a wrapped or wild motion cannot dominate it), is then evaluated on a
+    log grid (steps of 5 %) from ``s_lo / 1.5`` to ``8 s_lo`` -- and over ``[1/1.5, 1.5]`` when the
+    unit is stated -- and its minimum refined by a parabola in ``log s``. The grid integrates block
+    sums of the rates (:data:`_SEARCH_BLOCKS` per motion), close enough for a start; the joint
+    Gauss-Newton takes over from there.
+
+    Returns ``(s, None)``, or ``(nan, reason)`` when the motions cannot fix the scale.
+    """
+    theta = np.degrees(np.arccos(np.clip(np.einsum("ki,ki->k", u0, u1), -1.0, 1.0)))
+    path = np.sum(np.linalg.norm(rates, axis=2) * dt, axis=1)
+    big = (theta >= SCALE_TURN_DEG) & (path > 0)
+    total = float(theta.sum())
+    if int(big.sum()) < MIN_SCALE_MOTIONS or float(theta[big].sum()) < MIN_TOTAL_TURN_DEG:
+        return math.nan, (
+            f"the motions between poses turn gravity by only {total:.0f} deg in total "
+            f"({int(big.sum())} of {theta.size} by {SCALE_TURN_DEG:.0f} deg or more); turn the "
+            f"unit through at least {MIN_TOTAL_TURN_DEG:.0f} deg in total, at least "
+            f"{MIN_SCALE_MOTIONS} times by {SCALE_TURN_DEG:.0f} deg or more, between poses in "
+            "varied orientations"
+        )
+    ratio = np.sort(theta[big] / path[big])
+    s_lo = float(ratio[-2])
+    lo, hi = math.log(s_lo / _SPAN_BELOW), math.log(s_lo * _SPAN_ABOVE)
+    if stated:  # the stated unit is s = 1
+        lo, hi = min(lo, -math.log(_SPAN_BELOW)), max(hi, math.log(_SPAN_BELOW))
+    grid = np.exp(np.linspace(lo, hi, int(math.ceil((hi - lo) / _GRID_STEP)) + 1))
+    # block sums of w dt: the rotation vectors at scale s are s * pi/180 * blocks
+    kk, big_l = dt.shape
+    m = max(1, -(-big_l // _SEARCH_BLOCKS))
+    pad = -big_l % m
+    wdt = np.pad(rates * dt[..., None], ((0, 0), (0, pad), (0, 0)))
+    blocks = wdt.reshape(kk, -1, m, 3).sum(axis=2)
+    q = _quat_exp(grid[:, None, None, None] * _D2R * blocks[None])  # (grid, K, B, 4)
+    while q.shape[2] > 1:  # product of each motion's increments, first on the left, pairwise
+        if q.shape[2] % 2:
+            q = np.concatenate([q, np.broadcast_to([1.0, 0.0, 0.0, 0.0], (*q.shape[:2], 1, 4))], 2)
+        q = quat_mul(q[:, :, 0::2], q[:, :, 1::2])
+    v = np.einsum("skji,kj->ski", _quat_to_mat(q[:, :, 0]), u0)
+    cost = np.sum((u1[None] - v) ** 2, axis=(1, 2))
+    j = int(np.argmin(cost))
+    x = np.log(grid)
+    if 0 < j < grid.size - 1:
+        c0, c1, c2 = cost[j - 1 : j + 2]
+        den = c0 - 2.0 * c1 + c2
+        if den > 0:
+            return float(np.exp(x[j] + 0.5 * (x[j + 1] - x[j]) * (c0 - c2) / den)), None
+    return float(grid[j]), None
+
+
 @dataclass(frozen=True)
 class HandheldFit:
     """Hand-held calibration result.
 
     ``acc`` is the accelerometer triad fit (the norm fit's observability analysis, with the values
     and covariance of the joint fit); the gyro parameters follow
-    :data:`strapcal.models.GYR_PARAMS` with ``None`` where unobservable. ``dropped`` lists the
-    motions (by index of the pose they start from) excluded, with the reason.
+    :data:`strapcal.models.GYR_PARAMS` with ``None`` where unobservable and describe
+    ``w^p = M_g diag(1/(1+dS)) (w_o / w_unit_per_dps + b)`` [deg/s] (Eq. 15). ``gyr_unit`` is the
+    unit of ``b``: ``"deg/s"`` when the fit was given ``w_unit_per_dps``; ``"w_o"`` (the unit of
+    the ``w_o`` passed in) when it was ``None``, and then ``1 + dS`` is that unit per deg/s.
+    ``gyr_scale_start`` is the scalar scale the search found (deg/s per unit of
+    ``w_o / w_unit_per_dps``) and the joint fit started from; ``chi2_reduced`` the joint fit's
+    reduced chi-square (all residuals, whitened by the noise model). ``dropped`` lists the motions (by
+    index of the pose they start from) excluded, with the reason.
+
+    When the gyro was not determinable and the fit was called with ``require_gyro=False``,
+    ``gyr_reason`` says why; every gyro parameter is then ``None`` and unobservable,
+    ``gyr_vector`` NaN, ``rank`` 0, ``residual_rms_deg`` NaN, and ``acc`` is the norm fit alone.
+    ``converged`` is true in every returned result (a fit that does not converge is never
+    returned); it is kept for callers.
     """
 
     acc: TriadFit
@@ -226,6 +331,10 @@ class HandheldFit:
     residual_rms_deg: float
     dropped: tuple[tuple[int, str], ...] = field(default=())
     notes: tuple[str, ...] = field(default=())
+    gyr_reason: str | None = None
+    gyr_unit: str = "deg/s"
+    gyr_scale_start: float = math.nan
+    chi2_reduced: float = math.nan
 
     def to_coefficients(
         self, *, unit: str, session: str, temp_c: float | None = None
@@ -243,7 +352,8 @@ class HandheldFit:
             rows["parameter"].append(n)
             rows["value"].append(self.gyr_params[n])
             rows["se"].append(self.gyr_se[n])
-            rows["uom"].append(GYR_UOM[n])
+            uom = GYR_UOM[n]
+            rows["uom"].append(self.gyr_unit if uom == "deg/s" else uom)
             rows["observable"].append(self.gyr_observable[n])
             rows["temp_c"].append(temp_c)
         return pl.concat([acc, pl.DataFrame(rows, schema=COEFFICIENTS)])
@@ -258,6 +368,8 @@ def fit_handheld(
     g_local: float,
     saturated: ArrayLike | None = None,
     acc_fixed: dict[str, float] | None = None,
+    w_unit_per_dps: float | None = 1.0,
+    require_gyro: bool = True,
     max_iter: int = 30,
     rank_tol: float = 1e-6,
 ) -> HandheldFit:
@@ -267,14 +379,48 @@ def fit_handheld(
     ----------
     t : (n,)
         Sample times [s], strictly increasing.
-    f_o, w_o : (n, 3)
-        Per-axis outputs [m/s^2] and [deg/s] (Eq. 10, 17 nominal conversion applied).
+    f_o : (n, 3)
+        Per-axis accelerometer outputs [m/s^2] (Eq. 10 nominal conversion applied).
+    w_o : (n, 3)
+        Per-axis gyro outputs in any linear unit that reads about zero at rest: deg/s of a nominal
+        conversion (Eq. 17), rad/s, or raw counts minus a rest offset.
     static : (k, 2)
         Static intervals ``[start, end)`` in sample indices, in time order (k >= 9).
     g_local
         Local gravity magnitude [m/s^2].
     saturated : (n,) bool, optional
         Samples at the gyro's output rails; motions containing any are dropped.
+    w_unit_per_dps
+        Units of ``w_o`` per deg/s as far as the caller knows (default 1: ``w_o`` in deg/s), or
+        ``None`` when unknown. It does not steer the fit: the scale is always found from the data
+        (:func:`_scale_start`), because a nominal conversion can be off by any factor (a wrong
+        full-scale range setting). It sets the unit of the result -- the parameters describe
+        ``w_o / w_unit_per_dps``, so ``b`` is in deg/s and ``dS`` is relative to the stated unit
+        -- and a found scale more than 1.25 times away from the stated one is reported in
+        ``notes``. With ``None`` the parameters describe ``w_o`` itself (``b`` in its unit,
+        ``1 + dS`` its units per deg/s; ``gyr_unit`` ``"w_o"``).
+    require_gyro
+        With ``True`` (default) a gyro that the recording cannot determine raises
+        :class:`FitError`; with ``False`` the accelerometer norm fit is returned with every gyro
+        parameter ``None`` and the reason in ``gyr_reason``.
+
+    Raises
+    ------
+    FitError
+        Fewer than 9 poses or invalid intervals; and with ``require_gyro``, a gyro that is not
+        determinable (fewer than :data:`MIN_MOTIONS` unsaturated motions; motions that turn
+        gravity too little to fix the scale, see :data:`MIN_TOTAL_TURN_DEG`), a joint fit that
+        does not converge, or one whose residuals are more than :data:`MISFIT_RMS_RATIO` (100)
+        times what the noise model predicts (RMS of the whitened residuals, i.e. a reduced
+        chi-square above 10^4). Under the noise model the reduced chi-square is 1 with a spread
+        of ``sqrt(2/dof)``; a moderate excess -- coloured noise, small unmodelled effects --
+        inflates the standard errors instead (:func:`strapcal.fit.uncertainty.chi2_scale`). The
+        largest such effect of a consumer MEMS gyro, its g-sensitivity (0.05 deg/s/g simulated),
+        gives 4-8 times the noise; a fit stuck far from the optimum gives over 1000 times (65-85
+        deg of residual where 0.02 deg is predicted), one motion of 37 with half its samples
+        missing 140-970 times. Beyond 100 times the residual is not noise the model describes: a wrong
+        optimum, a pose that was not still, or samples missing from a motion; the linearised
+        covariance would mean nothing.
     """
     tt = np.asarray(t, dtype=np.float64)
     fa = np.asarray(f_o, dtype=np.float64)
@@ -283,6 +429,15 @@ def fit_handheld(
     n = tt.shape[0]
     if fa.shape != (n, 3) or wg.shape != (n, 3):
         raise FitError(f"handheld: f_o and w_o must be ({n}, 3), got {fa.shape}, {wg.shape}")
+    if w_unit_per_dps is not None and not (
+        isinstance(w_unit_per_dps, int | float)
+        and math.isfinite(w_unit_per_dps)
+        and w_unit_per_dps > 0
+    ):
+        raise ConfigError(
+            f"handheld: w_unit_per_dps must be a positive number of w_o units per deg/s, or None "
+            f"when unknown; got {w_unit_per_dps!r}"
+        )
     if iv.shape[0] < 9:
         raise FitError(
             f"handheld: {iv.shape[0]} static poses, need at least 9 (better 20-40) in varied "
@@ -297,6 +452,8 @@ def fit_handheld(
         raise FitError(
             "handheld: static intervals must be ordered, non-empty and within the samples"
         )
+    if w_unit_per_dps is not None:
+        wg = wg / float(w_unit_per_dps)
     sat = np.zeros(n, dtype=bool) if saturated is None else np.asarray(saturated, dtype=bool)
     notes: list[str] = []
 
@@ -314,6 +471,7 @@ def fit_handheld(
     acc = fit_acc_triad(means, sigma=np.maximum(sig_a, 1e-12), g_local=g_local, fixed=acc_fixed)
     f_p = acc_forward(acc.vector, means)
     u = f_p / np.linalg.norm(f_p, axis=1)[:, None]
+    n_pose = iv.shape[0]
 
     # 2. gyro bias from all static samples
     in_static = np.zeros(n, dtype=bool)
@@ -335,8 +493,42 @@ def fit_handheld(
             dropped.append((k, "saturated gyro samples"))
         else:
             keep.append(k)
-    if len(keep) < 5:
-        raise FitError(f"handheld: only {len(keep)} usable motions between poses, need >= 5")
+
+    def acc_only(reason: str) -> HandheldFit:
+        """The norm fit alone, the gyro not determinable (or FitError when it is required)."""
+        if require_gyro:
+            raise FitError(f"handheld: gyro not determinable: {reason}")
+        none: dict[str, float | None] = dict.fromkeys(GYR_PARAMS)
+        return HandheldFit(
+            acc=acc,
+            gyr_params=none,
+            gyr_se=dict(none),
+            gyr_observable=dict.fromkeys(GYR_PARAMS, False),
+            gyr_vector=np.full(12, math.nan),
+            n_poses=n_pose,
+            n_motions=len(keep),
+            rank=0,
+            condition=math.inf,
+            n_iter=0,
+            converged=True,
+            residual_rms_deg=math.nan,
+            dropped=tuple(dropped),
+            notes=(*notes, f"gyro not determinable: {reason}"),
+            gyr_reason=reason,
+            gyr_unit="deg/s" if w_unit_per_dps is not None else "w_o",
+        )
+
+    n_sat = sum(why == "saturated gyro samples" for _, why in dropped)
+    hint = (
+        f"; {n_sat} motions had saturated gyro samples: turn more slowly or set a larger gyro range"
+        if n_sat
+        else ""
+    )
+    if len(keep) < MIN_MOTIONS:
+        return acc_only(
+            f"only {len(keep)} usable motions between the {n_pose} poses, need at least "
+            f"{MIN_MOTIONS}{hint}"
+        )
     keep_a = np.asarray(keep)
     lens = (stops - starts)[keep_a]
     big_l = int(lens.max())
@@ -348,6 +540,16 @@ def fit_handheld(
     dt = np.where(valid, t_next[idx] - tt[idx], 0.0)
     u1 = u[keep_a + 1]
     kk = len(keep)
+    wo_motion = np.where(valid[..., None], wg[idx], 0.0)
+    s0, why_not = _scale_start(
+        np.where(valid[..., None], wo_motion + b_g, 0.0),
+        dt,
+        u[keep_a],
+        u1,
+        stated=w_unit_per_dps is not None,
+    )
+    if why_not is not None:
+        return acc_only(why_not + hint)
     # tangent basis of u_{k+1}: the residual's radial part is second order and is dropped
     ref_axis = np.eye(3)[np.argmin(np.abs(u1), axis=1)]
     e1 = np.cross(u1, ref_axis)
@@ -359,14 +561,12 @@ def fit_handheld(
     ia = [acc.names.index(c) for c in acc.cov_names]
     na = len(ia)
     nt = na + 12
-    n_pose = iv.shape[0]
     cols_t = slice(na, na + 9)
     cols_b = slice(na + 9, na + 12)
     rows_d = slice(n_pose + 3, n_pose + 3 + 2 * kk)
     sig_n = norm_sigma(means, np.maximum(sig_a, 1e-12))
     var_m = np.maximum(sig_a, 1e-12) ** 2  # (k, 3) variances of the pose means
-    var_g = sd_g**2 * _D2R**2  # per-axis gyro sample variance, rad^2/s^2
-    wo_motion = np.where(valid[..., None], wg[idx], 0.0)
+    var_g = sd_g**2 * _D2R**2  # per-axis gyro sample variance, (rad/s)^2 per unit^2
 
     def model(pa: Array, tm: Array, bg: Array) -> dict[str, Array]:
         """Residuals and Jacobian at ``theta``; ``r`` (3 per motion) before projection."""
@@ -454,13 +654,15 @@ def fit_handheld(
         return step, sv, vt, scale
 
     pa = acc.vector[ia].copy()
-    tm = np.eye(3)
+    tm = s0 * np.eye(3)
     bg = b_g.copy()
     cur = model(pa, tm, bg)
     converged = False
     it = 0
-    # two passes: weights at the start (T = I), then at the first pass's solution (the integrated
-    # gyro noise scales with T, the directions' noise with the accelerometer calibration)
+    # two passes: weights at the start (T = s0 I), then at the first pass's solution (the
+    # integrated gyro noise scales with T, the directions' noise with the accelerometer
+    # calibration); the step that meets the stop rule is taken too, so that fits from different
+    # starts end on the same point to far below the stop rule's 1e-3 standard errors
     for _pass in range(2):
         wk = weights(cur)
         rw = _mat(wk, cur["res"])
@@ -474,9 +676,8 @@ def fit_handheld(
             k_ok = sv > rank_tol * sv[0]
             cov_now = (vt[k_ok].T / sv[k_ok] ** 2) @ vt[k_ok] / np.outer(scale, scale)
             se_now = np.sqrt(np.abs(np.diag(cov_now)))
-            if np.max(np.abs(step) / np.maximum(se_now, 1e-300)) < 1e-3:
-                converged = True  # the next step would move nothing by more than 1e-3 s.e.
-                break
+            # the step would move nothing by more than 1e-3 s.e.
+            small = bool(np.max(np.abs(step) / np.maximum(se_now, 1e-300)) < 1e-3)
             cand = model(pa + step[:na], tm + step[cols_t].reshape(3, 3), bg + step[cols_b])
             rw2 = _mat(wk, cand["res"])
             c2 = float(rw2 @ rw2)
@@ -484,15 +685,26 @@ def fit_handheld(
                 pa, tm, bg = pa + step[:na], cand["tm"], bg + step[cols_b]
                 cur, rw, jw, cost = cand, rw2, _mat(wk, cand["jac"]), c2
                 lam = max(lam / 10.0, 1e-15)
-            else:
+            elif not small:
                 lam = max(lam * 10.0, 1e-9)
                 if lam > 1e8:
                     break
+            if small:
+                converged = True
+                break
         if not converged:
             break
-    if not converged:
-        notes.append(f"gyro fit not converged after {it} iterations")
     r = cur["r"]
+    ang = np.degrees(np.linalg.norm(r, axis=1))
+    rms_deg = float(np.sqrt(np.mean(ang**2)))
+    if not converged:
+        return _gyro_failed(
+            f"gyro fit did not converge in {it} iterations (gravity direction residual RMS "
+            f"{rms_deg:.3g} deg); check that the static intervals are still poses and that no "
+            "samples are missing from the motions",
+            require_gyro,
+            acc_only,
+        )
 
     # observability of vec(T) (whitened direction columns) and the joint covariance
     jt = jw[:, cols_t]
@@ -503,11 +715,26 @@ def fit_handheld(
     k_ok = sv > rank_tol * sv[0]
     n_res = rw.size
     chi2_r, factor, _ = chi2_scale(rw, int(k_ok.sum()))
+    if chi2_r > MISFIT_RMS_RATIO**2:
+        return _gyro_failed(
+            f"gyro fit residuals {math.sqrt(chi2_r):.3g} times the noise model's (gravity "
+            f"direction residual RMS {rms_deg:.3g} deg over {kk} motions; bound "
+            f"{MISFIT_RMS_RATIO:g} times): a pose that was not still, samples missing from a "
+            "motion, or a gyro that is not linear",
+            require_gyro,
+            acc_only,
+        )
     cov = (vt[k_ok].T / sv[k_ok] ** 2) @ vt[k_ok] / np.outer(scale, scale) * factor
     if factor > 1.0:
         notes.append(
             f"residual scatter {chi2_r:.3g} times the noise model's ({n_res} residuals): "
             "standard errors scaled up by its square root"
+        )
+    s_fit = float(np.mean(np.diag(tm)))
+    if w_unit_per_dps is not None and max(s_fit, 1.0 / s_fit) > 1.25:
+        notes.append(
+            f"gyro scale {s_fit:.4g} times the stated unit's (w_unit_per_dps="
+            f"{w_unit_per_dps:g}): check the nominal conversion (sensitivity, full-scale range)"
         )
     weak_t = np.zeros(9, dtype=bool)
     if rank < 9:
@@ -533,7 +760,6 @@ def fit_handheld(
         obs_q[i] = not bool(np.any(weak_t[np.abs(jm[i, :9]) > 1e-9]))
     params = {n: (float(q[i]) if obs_q[i] else None) for i, n in enumerate(GYR_PARAMS)}
     ses = {n: (float(se_q[i]) if obs_q[i] else None) for i, n in enumerate(GYR_PARAMS)}
-    ang = np.degrees(np.linalg.norm(r, axis=1))
     return HandheldFit(
         acc=acc,
         gyr_params=params,
@@ -546,7 +772,19 @@ def fit_handheld(
         condition=cond,
         n_iter=it,
         converged=converged,
-        residual_rms_deg=float(np.sqrt(np.mean(ang**2))),
+        residual_rms_deg=rms_deg,
         dropped=tuple(dropped),
         notes=tuple(notes),
+        gyr_unit="deg/s" if w_unit_per_dps is not None else "w_o",
+        gyr_scale_start=s0,
+        chi2_reduced=chi2_r,
     )
+
+
+def _gyro_failed(
+    reason: str, require_gyro: bool, acc_only: Callable[[str], HandheldFit]
+) -> HandheldFit:
+    """FitError naming ``reason`` when the gyro is required, else the accelerometer-only fit."""
+    if require_gyro:
+        raise FitError(f"handheld: {reason}")
+    return acc_only(reason)
