@@ -44,6 +44,7 @@ stages:
       sessions: simulate.sessions
       axis: axis.coefficients
       acc_triad: acc_triad.coefficients
+      acc_covariance: acc_triad.covariance
 
   acc_convex:
     uses: fit.acc_convex

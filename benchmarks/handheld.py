@@ -54,7 +54,7 @@ Speed
     100 Hz, ~500 s, 37 poses): in-process compute of segments + accelerometer + gyro fits, the
     same command's code path in-process (read, segments, fits, JSON document), and the wall time
     of the real one-shot process ``strapcal calibrate FILE --protocol handheld37.yaml
-    --sensor-preset mpu6050 --json`` (the console script of this interpreter), median of several
+    --sensor-model mpu6050 --json`` (the console script of this interpreter), median of several
     runs, with the load average sampled before each run: once with the inherited environment and
     once with a bytecode cache (``PYTHONPYCACHEPREFIX`` in a temporary folder, as an installed
     package has; without one every module of the package is compiled at each start). The
@@ -427,7 +427,7 @@ def speed(repeats: int) -> dict[str, object]:
     import polars as pl
 
     from strapcal import protocols
-    from strapcal.cli.calibrate import _calibrate
+    from strapcal.calibration.file import calibrate_file
     from strapcal.models import G0
     from strapcal.segment.detect import SegmentParams, detect_segments
     from strapcal.sensors import get_sensor_model
@@ -467,12 +467,10 @@ def speed(repeats: int) -> dict[str, object]:
         doc_times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            _calibrate(file=sp, gyro_file=None, protocol=str(pp), gyro_protocol="eighteen_rate",
-                       sensor_preset=model.name, raw_units=None, sample_rate=None, gravity=None,
-                       method=None)  # fmt: skip
+            calibrate_file(sp, protocol=str(pp), sensor_model=model).document()
             doc_times.append(time.perf_counter() - t0)
         cmd = [*_command(), "calibrate", str(sp), "--protocol", str(pp),
-               "--sensor-preset", model.name, "--json"]  # fmt: skip
+               "--sensor-model", model.name, "--json"]  # fmt: skip
         env_cached = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         env_cached["PYTHONPYCACHEPREFIX"] = str(Path(d) / "pycache")
         runs: dict[str, dict[str, list[float]]] = {}

@@ -36,7 +36,6 @@ from strapcal.fit.triad import (
     gyr_gauge_equivalent,
 )
 from strapcal.models import ACC_PARAMS, G0, GYR_PARAMS
-from strapcal.schemas import ACC, GYR
 from strapcal.segment import SegmentParams, detect_segments
 from strapcal.sensors import get_sensor_model
 from strapcal.sim import SimOptions, draw_unit, equivalent_triad, get_preset, simulate_session
@@ -115,7 +114,7 @@ def run(seed: int) -> dict[str, Any]:
         _segments(unit, "eighteen_position", seed, SHORT),
         "static",
     )
-    raw, raw_se = segment_means(st, ACC, "n_eff_acc")
+    raw, raw_se = segment_means(st, "acc")
     f_o = G0 * (raw - a_b) / a_sf
     sig = G0 * raw_se / np.abs(a_sf)
     lm = fit_acc_triad(f_o, sigma=sig, g_local=G0)
@@ -128,11 +127,11 @@ def run(seed: int) -> dict[str, Any]:
     }
     # Table 4: 18 rate directions with the Table 3 conversion (Eq. 17)
     rt = usable_segments(_segments(unit, "eighteen_rate", seed, SegmentParams()), "rate")
-    graw, graw_se = segment_means(rt, GYR, "n_eff_gyr")
+    graw, graw_se = segment_means(rt, "gyr")
     w_o = (graw - g_b) / g_sf
     wsig = graw_se / np.abs(g_sf)
     w_ref = rt.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
-    a_raw, a_se = segment_means(rt, ACC, "n_eff_acc")
+    a_raw, a_se = segment_means(rt, "acc")
     grav, grav_se, grav_jac, grav_cov = gravity_from_acc(
         lm, G0 * (a_raw - a_b) / a_sf, G0 * a_se / np.abs(a_sf)
     )

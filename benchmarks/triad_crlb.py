@@ -49,7 +49,6 @@ from strapcal.models import (
     gyr_inverse,
     gyr_matrix,
 )
-from strapcal.schemas import ACC, GYR
 from strapcal.segment import SegmentParams, detect_segments
 from strapcal.sensors import get_sensor_model
 from strapcal.sim import (
@@ -181,7 +180,7 @@ def run(trials: int, seed: int, mode: str) -> dict[str, Any]:
                 unit, acc_proto, session=f"acc-{trial}", seed=seed, options=OPTIONS
             )
             seg = detect(s_acc, acc_proto, model, unit, "static", SEG_PARAMS)
-            raw, raw_se = segment_means(seg, ACC, "n_eff_acc")
+            raw, raw_se = segment_means(seg, "acc")
             f_o = G0 * (raw - model.acc.offset) / model.acc.scale
             sig = G0 * raw_se / model.acc.scale
             n_acc = seg["n"].to_numpy()
@@ -189,12 +188,12 @@ def run(trials: int, seed: int, mode: str) -> dict[str, Any]:
                 unit, gyr_proto, session=f"gyr-{trial}", seed=seed, options=OPTIONS
             )
             gseg = detect(s_gyr, gyr_proto, model, unit, "rate", SegmentParams())
-            graw, graw_se = segment_means(gseg, GYR, "n_eff_gyr")
+            graw, graw_se = segment_means(gseg, "gyr")
             w_o = (graw - model.gyr.offset) / model.gyr.scale
             wsig = graw_se / model.gyr.scale
             w_ref = gseg.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
             n_gyr = gseg["n"].to_numpy()
-            a_raw, a_se = segment_means(gseg, ACC, "n_eff_acc")
+            a_raw, a_se = segment_means(gseg, "acc")
             f_plateau = G0 * (a_raw - model.acc.offset) / model.acc.scale
             sig_plateau = G0 * a_se / model.acc.scale
         else:

@@ -92,10 +92,12 @@ def _run(*args):
 
 def test_calibrate_json_recovers_truth(files):
     acc, gyr = files
-    res = _run(acc, "--protocol", "eighteen_position", "--gyro-file", gyr, "--json")
+    res = _run(acc, "--protocol", "eighteen_position", "--rate-file", gyr, "--json")
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
-    assert set(doc) == {"coefficients", "segments", "residuals"}
+    assert set(doc) == {
+        "method", "coefficients", "segments", "residuals", "conversions", "gyro", "sample_rate_hz"
+    }  # fmt: skip
     coeffs = {(c["sensor"], c["method"], c["parameter"]): c for c in doc["coefficients"]}
     for i, p in enumerate(ACC_PARAMS):
         c = coeffs[("acc", "triad_lm", p)]
@@ -127,7 +129,7 @@ def test_calibrate_simulated_paper_unit_in_raw_units(tmp_path):
     path = tmp_path / "paper.parquet"
     sess.samples.drop("step").write_parquet(path)
     res = _run(
-        path, "--protocol", "eighteen_position", "--sensor-preset", "adxl202_adxrs150", "--json"
+        path, "--protocol", "eighteen_position", "--sensor-model", "adxl202_adxrs150", "--json"
     )
     assert res.exit_code == 0, res.stderr
     model = get_sensor_model("adxl202_adxrs150")
@@ -181,14 +183,14 @@ def test_calibrate_errors_are_one_line(tmp_path):
         + [(pl.col(f"gyr_{a}") * 131).round() for a in "xyz"]
     )
     counts.write_csv(sat)
-    res = _run(sat, "--protocol", "eighteen_position", "--json", "--sensor-preset", "mpu6050")
+    res = _run(sat, "--protocol", "eighteen_position", "--json", "--sensor-model", "mpu6050")
     assert res.exit_code != 0 and "saturated" in res.stderr, res.stderr
     bad = tmp_path / "bad.csv"
     pl.DataFrame({"t": [0.0, 0.01], "acc_x": [0.0, 0.0]}).write_csv(bad)
     res = _run(bad, "--protocol", "eighteen_position", "--json")
-    assert res.exit_code != 0 and "missing columns" in res.stderr
+    assert res.exit_code != 0 and "missing column" in res.stderr
     res = _run(few, "--protocol", "eighteen_position", "--raw-units", "acc=counts,gyr=deg/s")
-    assert res.exit_code != 0 and "--sensor-preset" in res.stderr
+    assert res.exit_code != 0 and "looks like m/s^2, not counts" in res.stderr, res.stderr
 
 
 # --------------------------------------------------------------------------- no rate table
@@ -217,10 +219,12 @@ def test_handheld_counts_match_simulator_truth(handheld_counts):
     from strapcal.sim import truth_coefficients
 
     path, unit, sensor_model = handheld_counts
-    res = _run(path, "--protocol", "handheld", "--sensor-preset", sensor_model, "--json")
+    res = _run(path, "--protocol", "handheld", "--sensor-model", sensor_model, "--json")
     assert res.exit_code == 0, res.stderr
     doc = json.loads(res.stdout)
-    assert set(doc) == {"coefficients", "segments", "residuals"}
+    assert set(doc) == {
+        "method", "coefficients", "segments", "residuals", "conversions", "gyro", "sample_rate_hz"
+    }  # fmt: skip
     assert {(c["sensor"], c["method"]) for c in doc["coefficients"]} == {
         ("acc", "handheld"),
         ("gyr", "handheld"),
@@ -253,7 +257,7 @@ def test_handheld_one_shot_process_loads_nothing_it_does_not_use(handheld_counts
     import sys
 
     path, _, sensor_model = handheld_counts
-    args = ["calibrate", str(path), "--protocol", "handheld", "--sensor-preset", sensor_model]
+    args = ["calibrate", str(path), "--protocol", "handheld", "--sensor-model", sensor_model]
     code = (
         "import json, sys\n"
         "from strapcal.cli import main\n"
@@ -278,10 +282,12 @@ def test_handheld_errors_are_one_line(handheld_counts, tmp_path):
     # the first six poses only: too few for the gyro fit
     short = tmp_path / "short.parquet"
     pl.read_parquet(path).filter(pl.col("t") < 30.0).write_parquet(short)
-    res = _run(short, "--protocol", "handheld", "--sensor-preset", sensor_model, "--json")
+    res = _run(short, "--protocol", "handheld", "--sensor-model", sensor_model, "--json")
     assert res.exit_code != 0 and "at least 9" in res.stderr, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
-    res = _run(path, "--protocol", "handheld", "--method", "ferraris", "--json")
+    res = _run(
+        path, "--protocol", "handheld", "--sensor-model", sensor_model, "--method", "ferraris"
+    )
     assert res.exit_code != 0 and "--protocol ferraris" in res.stderr, res.stderr
 
 
@@ -345,9 +351,7 @@ def test_real_ferraris_wrong_sample_rate_is_named(tmp_path):
     )
     res = _run(timed, "--protocol", "ferraris", "--sample-rate", 2 * FERRARIS_FS, "--json")
     assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
-    assert "expected -360" in res.stderr and "102.4 Hz rather than 204.8 Hz" in res.stderr, (
-        res.stderr
-    )
+    assert "declared 204.8 Hz but timestamps give 102.4 Hz" in res.stderr, res.stderr
     res = _run(csv, "--protocol", "ferraris", "--json")
     assert res.exit_code != 0 and "--sample-rate" in res.stderr and "n_samples" in res.stderr
 

@@ -382,14 +382,14 @@ CASES: list[tuple[str, Setup, list[str], str, int | None]] = [
         2,
     ),
     (
-        "calibrate-missing-gyro-file",
+        "calibrate-missing-rate-file",
         _nothing,
         [
             "calibrate",
             "{files}/flat.csv",
             "--protocol",
             "eighteen_position",
-            "--gyro-file",
+            "--rate-file",
             "{files}/nofile.csv",
         ],
         "nofile.csv",

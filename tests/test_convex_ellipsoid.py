@@ -71,9 +71,10 @@ def test_least_squares_path_equals_the_semidefinite_programme() -> None:
     raw = g @ t.T + [120.0, -80.0, 300.0] + rng.normal(0.0, 5.0, (30, 3))
     z = (raw - raw.mean(axis=0)) / 16000.0
     for kind in ("full", "diagonal"):
-        q_ls, v_ls, r_ls = e._algebraic_lstsq(z, kind)
+        solved = e._algebraic_lstsq(z, kind)
+        assert solved is not None
+        q_ls, v_ls, r_ls = solved
         q_sdp, v_sdp, r_sdp = e._algebraic_sdp(z, kind)
-        assert q_ls is not None and v_ls is not None
         np.testing.assert_allclose(q_ls, q_sdp, atol=1e-8)
         np.testing.assert_allclose(v_ls, v_sdp, atol=1e-8)
         assert r_ls == pytest.approx(r_sdp, abs=1e-8)

@@ -55,7 +55,7 @@ def test_eighteen_positions_and_rates_recover_the_simulated_unit(unit):
     # no axis fit: the nominal conversion of the unit's sensor model (Eq. 10 / 17)
     row = {"session": "s", "sensor_model": unit.sensor_model}
     acc = converted_means(seg, sensor="acc", session_row=row, axis=None)
-    assert acc.source == f"nominal {model.name}"
+    assert acc.conversion.source == f"nominal {model.name}"
     f_o = acc.value
     fit = fit_acc_triad(f_o, sigma=acc.sigma, g_local=G0)
     z = [(fit.params[p] - p_true[i]) / fit.se[p] for i, p in enumerate(ACC_PARAMS)]

@@ -180,7 +180,7 @@ def test_converted_means_and_their_standard_errors():
     # std 0.01 over n_eff 40, scaled by g0 / S_f
     np.testing.assert_allclose(acc.sigma, G0 * 0.01 / np.sqrt(40.0) / 2.0)
     gyr = converted_means(segs, sensor="gyr", session_row=row, axis=None)
-    assert gyr.source == "nominal si"
+    assert gyr.conversion.source == "nominal si"
     np.testing.assert_allclose(gyr.sigma, 0.05 / np.sqrt(40.0))
 
 
@@ -213,9 +213,10 @@ def test_usable_segments_drop_rejected_saturated_and_other_kinds():
 
 def test_vector_gyro_fit_takes_the_accelerometer_session_nearest_in_temperature() -> None:
     """The gravity reference of a rate session at 44 C comes from the 45 C accelerometer fit."""
+    from strapcal.calibration.conversion import si_conversion
     from strapcal.models import ACC_PARAMS
     from strapcal.schemas import COEFFICIENTS
-    from strapcal.stages.triad import _acc_params_for
+    from strapcal.stages.triad import _acc_reference
 
     rows = []
     for session, temp, bias in (
@@ -232,10 +233,12 @@ def test_vector_gyro_fit_takes_the_accelerometer_session_nearest_in_temperature(
             )  # fmt: skip
     acc = pl.DataFrame(rows, schema=COEFFICIENTS)
     b_x = ACC_PARAMS.index("b_x")
-    near_hot = _acc_params_for(acc, "u1", "eighteen_rate-T45", 44.0)
-    near_cold = _acc_params_for(acc, "u1", "eighteen_rate-T5", 6.0)
+    conv = si_conversion("acc", "m/s^2")
+    assert conv is not None
+    near_hot = _acc_reference(acc, "u1", "eighteen_rate-T45", 44.0, conversion=conv)
+    near_cold = _acc_reference(acc, "u1", "eighteen_rate-T5", 6.0, conversion=conv)
     assert near_hot is not None and near_cold is not None
-    assert near_hot[0][b_x] == 0.3 and near_cold[0][b_x] == 0.1
+    assert near_hot.vector[b_x] == 0.3 and near_cold.vector[b_x] == 0.1
 
 
 @pytest.mark.parametrize(

@@ -172,9 +172,8 @@ def fit_ellipsoid(
             "ellipsoid fit: the static poses lie in a plane; record poses with each axis up and "
             "down"
         )
-    qn, qv, rv = _algebraic_lstsq(z, kind)
-    if qn is None:
-        qn, qv, rv = _algebraic_sdp(z, kind)
+    solved = _algebraic_lstsq(z, kind)
+    qn, qv, rv = solved if solved is not None else _algebraic_sdp(z, kind)
     ev = np.linalg.eigvalsh(qn)
     if ev[0] <= 1e-9 * ev[-1]:
         raise FitError(
@@ -201,9 +200,9 @@ def fit_ellipsoid(
 
 def _algebraic_lstsq(
     z: Array, kind: Literal["full", "diagonal"]
-) -> tuple[Array, Array, float] | tuple[None, None, None]:
+) -> tuple[Array, Array, float] | None:
     """The algebraic fit without the PSD constraint (``trace(Q) = 1`` eliminated), by linear
-    least squares; ``(None, None, None)`` when its ``Q`` is not positive definite, so the
+    least squares; ``None`` when its ``Q`` is not positive definite, so the
     constrained programme is needed. Where it is, it is the constrained optimum too (the PSD
     constraint is inactive), so the solution is the same and cvxpy need not load."""
     n = z.shape[0]
@@ -225,7 +224,7 @@ def _algebraic_lstsq(
         sol = np.concatenate([sol[:2], [0.0, 0.0, 0.0], sol[2:]])
     ev = np.linalg.eigvalsh(qn)
     if not np.all(np.isfinite(sol)) or ev[0] <= 1e-6 * ev[-1]:
-        return None, None, None
+        return None
     return qn, np.asarray(sol[5:8], dtype=np.float64), float(sol[8])
 
 

@@ -46,6 +46,8 @@ from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM, acc_forwar
 from strapcal.schemas import COEFFICIENTS
 
 __all__ = [
+    "MIN_NORM_RATE_DPS",
+    "norm_residual_keep",
     "ACC_FIX_PRIORITY",
     "GYR_GAUGE",
     "TriadFit",
@@ -67,6 +69,16 @@ GYR_FIX_PRIORITY = GYR_GAUGE + ("phi_yz", "phi_zy", "phi_zx") + GYR_PARAMS[9:12]
 
 _SNAP = 0.05  # direction components below this (|angle| < 2.9 deg) are misalignment-sized
 _DISTINCT_DEG = 5.0  # poses closer than this are the same pose
+#: Below this commanded rate (deg/s) a rate plateau carries no scale information for the norm
+#: residual of Eq. (15) (the paper's rest plateaus); such plateaus are left out of it.
+MIN_NORM_RATE_DPS = 1.0
+
+
+def norm_residual_keep(w_ref: ArrayLike) -> NDArray[np.bool_]:
+    """The plateaus that enter a norm residual: commanded rate at least
+    :data:`MIN_NORM_RATE_DPS`."""
+    ref = np.asarray(w_ref, dtype=np.float64)
+    return np.asarray(np.linalg.norm(ref, axis=1) >= MIN_NORM_RATE_DPS)
 
 
 @dataclass(frozen=True)
@@ -678,9 +690,12 @@ def fit_gyr_triad(
             "add plateaus at other rates or axes"
         )
     if kind == "norm":
-        keep = ref_norm >= 1.0
+        keep = norm_residual_keep(ref)
         if not np.all(keep):
-            notes.append(f"{int(np.sum(~keep))} plateaus below 1 deg/s dropped (norm residual)")
+            notes.append(
+                f"{int(np.sum(~keep))} plateaus below {MIN_NORM_RATE_DPS:g} deg/s dropped "
+                "(norm residual)"
+            )
             w, s, ref, ref_norm = w[keep], s[keep], ref[keep], ref_norm[keep]
     moving = np.linalg.norm(ref, axis=1) > 0
     dirs = ref[moving] / np.linalg.norm(ref[moving], axis=1, keepdims=True)

@@ -1,27 +1,27 @@
 """Shared pieces of the stage adapters: session selection, segment means and their conversion.
 
-Per-axis conversion of segment means (architecture section 4): with the ``fit.axis``
-coefficients (method ``axis_linear``) ``F_o = g0 (D - b_raw)/S_f`` (Eq. 10) and
-``w_o = (V - b_raw)/S_f`` (Eq. 17); without them the session's nominal sensor conversion
-(:mod:`strapcal.sensors`). Standard errors of the means are ``std / sqrt(n_eff)`` converted the
-same way.
+The conversion of segment means is :class:`strapcal.calibration.conversion.Conversion`, chosen by
+:func:`strapcal.calibration.core.session_conversions` (per-axis fits, else the sensor model, else
+the SI unit); these helpers only pick a session's row and pass it on.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 import polars as pl
 
+from strapcal.calibration.conversion import Conversion
+from strapcal.calibration.core import ConvertedMeans, mean_temp, segment_means, session_conversions
+from strapcal.calibration.core import converted_means as core_converted_means
 from strapcal.errors import ConfigError, FitError
 from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext
-from strapcal.schemas import ACC, AXES, GYR, SEGMENTS, SESSIONS
+from strapcal.schemas import ACC, GYR, SEGMENTS, SESSIONS
 from strapcal.segment.select import usable_segments
-from strapcal.sensors import get_sensor_model
+from strapcal.sensors import SENSOR_MODELS, SensorModel, get_sensor_model
 
 __all__ = [
     "ConvertedMeans",
@@ -34,6 +34,8 @@ __all__ = [
     "segment_means",
     "select_sessions",
     "session_conversion",
+    "session_conversion_of",
+    "session_model",
     "session_means",
     "session_names",
     "usable_segments",
@@ -75,69 +77,54 @@ def optional_table(ctx: StageContext, role: str) -> pl.DataFrame | None:
     return value if isinstance(value, pl.DataFrame) else None
 
 
+def session_model(session_row: dict[str, Any]) -> SensorModel | None:
+    """The sensor model a SESSIONS row declares (``None``: raw counts, conversion from the data)."""
+    name = session_row.get("sensor_model")
+    return get_sensor_model(str(name)) if name in SENSOR_MODELS else None
+
+
+def session_conversion_of(
+    sensor: Literal["acc", "gyr"], session_row: dict[str, Any], axis: pl.DataFrame | None
+) -> Conversion:
+    """The conversion a fit of ``session_row`` perturbs
+    (:func:`strapcal.calibration.core.session_conversions`: the session's own ``axis_linear``
+    rows of ``axis``, else those of the first axis session, else the sensor model's nominal one,
+    else the SI unit's).
+
+    Raises
+    ------
+    FitError
+        When the session declares none (raw counts of an unknown sensor need the data).
+    """
+    model = session_model(session_row)
+    units = {
+        s: session_row.get(f"{s}_raw_unit")
+        or (getattr(model, s).raw_unit if model is not None else "counts")
+        for s in ("acc", "gyr")
+    }
+    acc, gyr = session_conversions(
+        model=model,
+        acc_raw_unit=str(units["acc"]),
+        gyr_raw_unit=str(units["gyr"]),
+        session=str(session_row["session"]),
+        axis=axis,
+    )
+    conv = acc if sensor == "acc" else gyr
+    if conv is None:
+        unit = units[sensor]
+        raise FitError(
+            f"session {session_row['session']!r}: {sensor} raw unit {unit!r} has no declared "
+            "conversion; declare the session's sensor_model or run a fit that derives it"
+        )
+    return conv
+
+
 def session_conversion(
     sensor: Literal["acc", "gyr"], session_row: dict[str, Any], axis: pl.DataFrame | None
 ) -> tuple[np.ndarray, np.ndarray, str]:
-    """The per-axis ``(offset, scale)`` in raw units (scale per g or per deg/s) a triad fit of
-    ``session_row`` converts with, and its source.
-
-    The session's own ``axis_linear`` rows of ``axis``, else those of the first axis session,
-    else the nominal conversion of the session's sensor model.
-    """
-    if axis is not None and axis.height:
-        rows = axis.filter((pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear"))
-        same = rows.filter(pl.col("session") == session_row["session"])
-        rows = same if same.height else rows
-        if rows.height:
-            first = rows["session"].sort()[0]
-            rows = rows.filter(pl.col("session") == first)
-            vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
-            try:
-                scale = np.array([vals[f"S_f_{a}"] for a in AXES], dtype=np.float64)
-                offset = np.array([vals[f"b_raw_{a}"] for a in AXES], dtype=np.float64)
-            except (KeyError, TypeError):
-                scale = offset = np.array([])
-            if scale.size == 3 and np.all(np.isfinite(scale)) and np.all(scale != 0):
-                return offset, scale, f"fit.axis ({first})"
-    model = get_sensor_model(str(session_row["sensor_model"]))
-    conv = model.acc if sensor == "acc" else model.gyr
-    return np.full(3, conv.offset), np.full(3, conv.scale), f"nominal {model.name}"
-
-
-def segment_means(
-    seg: pl.DataFrame, cols: Sequence[str], neff: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """Raw segment means of columns ``cols`` and their standard errors ``std / sqrt(n_eff)``
-    (``n_eff`` column ``neff``; null or below 1 counts as 1)."""
-    mean = seg.select([f"mean_{c}" for c in cols]).to_numpy().astype(np.float64)
-    std = seg.select([f"std_{c}" for c in cols]).to_numpy().astype(np.float64)
-    n_eff = np.maximum(seg[neff].fill_null(1.0).to_numpy().astype(np.float64), 1.0)
-    return mean, std / np.sqrt(n_eff)[:, None]
-
-
-@dataclass(frozen=True)
-class ConvertedMeans:
-    """Segment means of one sensor, raw and converted.
-
-    Attributes
-    ----------
-    raw, raw_se
-        Raw means and their standard errors, shape (n, 3).
-    value, sigma
-        Converted means (``F_o`` in m/s^2 or ``w_o`` in deg/s) and their standard errors.
-    offset, scale
-        The per-axis conversion used (:func:`session_conversion`).
-    source
-        Where the conversion came from.
-    """
-
-    raw: np.ndarray
-    raw_se: np.ndarray
-    value: np.ndarray
-    sigma: np.ndarray
-    offset: np.ndarray
-    scale: np.ndarray
-    source: str
+    """``(offset, scale, source)`` of :func:`session_conversion_of`."""
+    conv = session_conversion_of(sensor, session_row, axis)
+    return conv.offset_array, conv.scale_array, conv.source
 
 
 def converted_means(
@@ -147,19 +134,8 @@ def converted_means(
     session_row: dict[str, Any],
     axis: pl.DataFrame | None,
 ) -> ConvertedMeans:
-    """The segment means of ``sensor`` converted with :func:`session_conversion`."""
-    offset, scale, source = session_conversion(sensor, session_row, axis)
-    if sensor == "acc":
-        raw, raw_se = segment_means(seg, ACC, "n_eff_acc")
-        value = G0 * (raw - offset) / scale  # Eq. (10)
-        sigma = G0 * raw_se / np.abs(scale)
-    else:
-        raw, raw_se = segment_means(seg, GYR, "n_eff_gyr")
-        value = (raw - offset) / scale  # Eq. (17)
-        sigma = raw_se / np.abs(scale)
-    return ConvertedMeans(
-        raw=raw, raw_se=raw_se, value=value, sigma=sigma, offset=offset, scale=scale, source=source
-    )
+    """The segment means of ``sensor`` converted with :func:`session_conversion_of`."""
+    return core_converted_means(seg, session_conversion_of(sensor, session_row, axis))
 
 
 def session_means(
@@ -178,12 +154,6 @@ def session_means(
         what = "static segment" if kind == "static" else "rate plateau"
         raise FitError(f"{stage}: session {session_row['session']!r} has no accepted {what}")
     return seg, converted_means(seg, sensor=sensor, session_row=session_row, axis=axis)
-
-
-def mean_temp(seg: pl.DataFrame) -> float | None:
-    """Mean ``temp_c`` of the segments, ``None`` without any."""
-    t = seg["temp_c"].drop_nulls()
-    return float(t.mean()) if t.len() else None  # type: ignore[arg-type]
 
 
 def concat_or_empty(frames: list[pl.DataFrame], schema: dict[str, pl.DataType]) -> pl.DataFrame:

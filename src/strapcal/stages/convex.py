@@ -154,7 +154,9 @@ def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataF
         for method in params.methods:
             if method == "ellipsoid_init":
                 ell = fit_ellipsoid(x=acc.raw, radius=params.g_local)
-                start = ell.start(offset=acc.offset, scale=acc.scale)
+                start = ell.start(
+                    offset=acc.conversion.offset_array, scale=acc.conversion.scale_array
+                )
                 fit = fit_acc_triad(f_o, sigma=sigma3, g_local=params.g_local, p0=start.p0)
                 coeffs.append(
                     fit.to_coefficients(unit=unit, session=session, temp_c=temp_c).with_columns(

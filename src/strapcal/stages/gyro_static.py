@@ -3,9 +3,9 @@
 ``fit.ferraris`` takes the six static poses and three rotations of a Ferraris session (matched to
 the protocol's ``x_p .. z_rot`` step labels by ``segment.detect``) and runs
 :func:`strapcal.fit.ferraris.fit_ferraris`; ``fit.handheld`` takes every accepted static segment
-of a hand-held session and runs :func:`strapcal.fit.handheld.fit_handheld`. Both convert raw
-samples with the session's nominal sensor conversion, so the Eq. (14)/(15) parameters are
-perturbations of it.
+of a hand-held session and runs :func:`strapcal.fit.handheld.fit_handheld`, both through
+:mod:`strapcal.calibration.core` (the functions ``strapcal calibrate`` calls too). Raw samples are
+converted with the session's conversion, so the Eq. (14)/(15) parameters are perturbations of it.
 
 Outputs
 -------
@@ -21,12 +21,45 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from strapcal.errors import ConfigError, FitError
-from strapcal.models import G0
+from strapcal.calibration import core
+from strapcal.calibration.conversion import Conversion
+from strapcal.calibration.result import SensorResult
+from strapcal.calibration.site import Site
+from strapcal.errors import ConfigError
 from strapcal.pipeline.registry import StageContext, Table, stage
-from strapcal.schemas import ACC, COEFFICIENTS, GYR
+from strapcal.schemas import COEFFICIENTS
 from strapcal.sensors import get_sensor_model
-from strapcal.stages._common import concat_or_empty, select_sessions, session_conversion
+from strapcal.stages._common import (
+    concat_or_empty,
+    select_sessions,
+    session_conversion_of,
+    session_model,
+)
+
+#: The modules both stages compute with (their source enters the cache keys).
+_MODULES = (
+    "strapcal.calibration.conversion",
+    "strapcal.calibration.core",
+    "strapcal.calibration.result",
+    "strapcal.calibration.site",
+    "strapcal.datasets",
+    "strapcal.fit.ellipsoid",
+    "strapcal.fit.ferraris",
+    "strapcal.fit.gravity",
+    "strapcal.fit.handheld",
+    "strapcal.fit.observability",
+    "strapcal.fit.residuals",
+    "strapcal.fit.triad",
+    "strapcal.fit.uncertainty",
+    "strapcal.models",
+    "strapcal.protocols",
+    "strapcal.protocols.loader",
+    "strapcal.protocols.model",
+    "strapcal.schemas",
+    "strapcal.segment.select",
+    "strapcal.sensors",
+    "strapcal.stages._common",
+)
 
 __all__ = ["EXAMPLES", "FerrarisParams", "HandheldParams", "ferraris", "handheld"]
 
@@ -46,11 +79,16 @@ class FerrarisParams:
     """
 
     sessions: tuple[str, ...] = ("ferraris",)
-    g_local: float = G0
+    g_local: float | None = None
     angle_tol: float = 0.1
+
+    def site(self) -> Site:
+        """The calibration site (standard gravity unless ``g_local`` is given)."""
+        return Site.declared(gravity=self.g_local, where="fit.ferraris: params")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sessions", tuple(self.sessions))
+        self.site()
         if not 0 < self.angle_tol < 1:
             raise ConfigError(
                 f"fit.ferraris: params.angle_tol must be in (0, 1), got {self.angle_tol!r}"
@@ -72,35 +110,32 @@ class HandheldParams:
     """
 
     sessions: tuple[str, ...] = ("handheld",)
-    g_local: float = G0
+    g_local: float | None = None
     fix_nonlinearity: bool = True
+
+    def site(self) -> Site:
+        """The calibration site (standard gravity unless ``g_local`` is given)."""
+        return Site.declared(gravity=self.g_local, where="fit.handheld: params")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sessions", tuple(self.sessions))
+        self.site()
 
 
-def _converted(
-    samples: pl.DataFrame, row: dict[str, Any]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Time, ``F_o``, ``w_o`` (nominal conversion of the session's sensor model) and the samples
-    with a gyro reading on a rail."""
-    model = get_sensor_model(str(row["sensor_model"]))
-    ss = samples.filter(pl.col("session") == row["session"]).sort("t")
-    t = ss["t"].to_numpy().astype(np.float64)
-    xa = ss.select(ACC).to_numpy().astype(np.float64)
-    xg = ss.select(GYR).to_numpy().astype(np.float64)
-    a_off, a_scale, _ = session_conversion("acc", row, None)
-    g_off, g_scale, _ = session_conversion("gyr", row, None)
-    f_o = G0 * (xa - a_off) / a_scale  # Eq. (10)
-    w_o = (xg - g_off) / g_scale  # Eq. (17)
-    sat = np.any((xg <= model.gyr.rail_low) | (xg >= model.gyr.rail_high), axis=1)
-    return t, f_o, w_o, sat
+def _session(
+    ctx: StageContext, row: dict[str, Any]
+) -> tuple[pl.DataFrame, pl.DataFrame, Conversion, Conversion]:
+    """The session's samples in time order (segment indices refer to them), its segments and
+    its conversions."""
+    samples = ctx.table("samples").filter(pl.col("session") == row["session"]).sort("t")
+    segments = ctx.table("segments").filter(pl.col("session") == row["session"])
+    acc = session_conversion_of("acc", row, None)
+    gyr = session_conversion_of("gyr", row, None)
+    return samples, segments, acc, gyr
 
 
-def _accepted(segments: pl.DataFrame, session: str) -> pl.DataFrame:
-    return segments.filter((pl.col("session") == session) & pl.col("rejected").is_null()).sort(
-        "t_start"
-    )
+def _coefficients(unit: str, session: str, *results: SensorResult) -> pl.DataFrame:
+    return pl.concat([r.to_coefficients(unit=unit, session=session) for r in results])
 
 
 @stage(
@@ -108,40 +143,28 @@ def _accepted(segments: pl.DataFrame, session: str) -> pl.DataFrame:
     params=FerrarisParams,
     inputs=("samples", "segments", "sessions"),
     outputs={"coefficients": Table(COEFFICIENTS)},
-    modules=(
-        "strapcal.fit.ferraris",
-        "strapcal.fit.ellipsoid",
-        "strapcal.models",
-        "strapcal.sensors",
-        "strapcal.stages._common",
-    ),
+    modules=_MODULES,
 )
 def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFrame]:
     """Ferraris calibration (6 poses + 3 rotations) of each selected session."""
-    from strapcal.fit.ferraris import ferraris_sections, fit_ferraris
     from strapcal.protocols import parse
 
     out: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         proto = parse(str(row["protocol_yaml"]), source=f"sessions[{row['session']}].protocol_yaml")
-        seg = _accepted(ctx.table("segments"), row["session"])
-        sections, angle, missing = ferraris_sections(seg, proto)
-        if missing:
-            raise FitError(
-                f"fit.ferraris: session {row['session']!r} has no accepted segment for step "
-                f"{missing[0]!r}; check the recording or segment.detect params"
-            )
-        _t, f_o, w_o, _sat = _converted(ctx.table("samples"), row)
-        fit = fit_ferraris(
-            acc=f_o,
-            gyr=w_o,
-            sections=sections,
+        samples, segments, acc_c, gyr_c = _session(ctx, row)
+        acc, gyr = core.ferraris(
+            samples,
+            segments,
+            proto,
+            acc_conversion=acc_c,
+            gyr_conversion=gyr_c,
+            site=params.site(),
             sample_rate_hz=float(row["sample_rate_hz"]),
-            g_local=params.g_local,
-            expected_angle_deg=angle,
             angle_tol=params.angle_tol,
+            what=f"fit.ferraris: session {row['session']!r}",
         )
-        out.append(fit.to_coefficients(unit=ctx.unit or row["unit"], session=row["session"]))
+        out.append(_coefficients(ctx.unit or row["unit"], row["session"], acc, gyr))
     return {"coefficients": concat_or_empty(out, COEFFICIENTS)}
 
 
@@ -150,30 +173,28 @@ def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFram
     params=HandheldParams,
     inputs=("samples", "segments", "sessions"),
     outputs={"coefficients": Table(COEFFICIENTS)},
-    modules=(
-        "strapcal.fit.handheld",
-        "strapcal.fit.ferraris",
-        "strapcal.fit.triad",
-        "strapcal.models",
-        "strapcal.sensors",
-        "strapcal.stages._common",
-    ),
+    modules=_MODULES,
 )
 def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFrame]:
     """Hand-held calibration (static poses + free rotations) of each selected session."""
-    from strapcal.fit.handheld import fit_handheld
-
     out: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
-        seg = _accepted(ctx.table("segments"), row["session"]).filter(pl.col("kind") == "static")
-        t, f_o, w_o, sat = _converted(ctx.table("samples"), row)
-        static = seg.select(["i_start", "i_end"]).to_numpy().astype(np.int64)
-        fixed = {f"S_nl_{a}": 0.0 for a in "xyz"} if params.fix_nonlinearity else None
-        fit = fit_handheld(
-            t=t, f_o=f_o, w_o=w_o, static=static, g_local=params.g_local, saturated=sat,
-            acc_fixed=fixed,
-        )  # fmt: skip
-        out.append(fit.to_coefficients(unit=ctx.unit or row["unit"], session=row["session"]))
+        samples, segments, acc_c, gyr_c = _session(ctx, row)
+        model = session_model(row)
+        rails = None
+        if model is not None:
+            rails = (float(np.min(model.gyr.rail_low)), float(np.max(model.gyr.rail_high)))
+        acc, gyr = core.handheld(
+            samples,
+            segments,
+            acc_conversion=acc_c,
+            gyr_conversion=gyr_c,
+            site=params.site(),
+            gyr_rails=rails,
+            fix_nonlinearity=params.fix_nonlinearity,
+            what=f"fit.handheld: session {row['session']!r}",
+        )
+        out.append(_coefficients(ctx.unit or row["unit"], row["session"], acc, gyr))
     return {"coefficients": concat_or_empty(out, COEFFICIENTS)}
 
 

@@ -3,7 +3,10 @@
 Runs :func:`strapcal.segment.detect_segments` per session of the unit with the session's own
 protocol (``sessions.protocol_yaml``), sensor model and raw units. A session without a protocol
 (``protocol_yaml`` null, e.g. a flight log) is segmented against an empty schedule: its segments
-are all ``unmatched``. A session whose sensor model is not a shipped one is converted with
+are all ``unmatched``. Window, margins and minimum length left at their defaults are scaled to
+each session's protocol (:meth:`strapcal.segment.SegmentParams.for_protocol`, the rule
+``strapcal calibrate`` uses too); values declared in pipeline.yaml hold as given. A session
+whose sensor model is not a shipped one is converted with
 data-derived scales (see :mod:`strapcal.segment.detect`). Sessions with no usable segment give
 rows whose ``rejected`` column says why (or no rows); the fits downstream raise
 :class:`~strapcal.errors.FitError` naming what is missing.
@@ -15,6 +18,7 @@ Output ``segments``: SEGMENTS plus the extra columns of
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -25,8 +29,7 @@ from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.protocols.model import Protocol
 from strapcal.schemas import SAMPLES, SEGMENTS
 from strapcal.segment import SEGMENT_COLUMNS, SegmentParams, detect_segments
-from strapcal.sensors import SENSOR_MODELS
-from strapcal.stages._common import example_sessions
+from strapcal.stages._common import example_sessions, session_model
 
 __all__ = ["EXAMPLES", "segment_detect"]
 
@@ -88,6 +91,13 @@ def segment_detect(ctx: StageContext, params: SegmentParams) -> dict[str, pl.Dat
                 f"samples of {unit}/{session} have no row in sessions; ingest the session's "
                 "session.yaml with its samples"
             )
+    # the settings declared in pipeline.yaml (those off their defaults) hold as given; the others
+    # scale to each session's protocol, by the rule `strapcal calibrate` uses too
+    declared = {
+        f.name: getattr(params, f.name)
+        for f in fields(SegmentParams)
+        if getattr(params, f.name) != f.default
+    }
     frames: list[pl.DataFrame] = []
     for row in sessions.sort("unit", "session").iter_rows(named=True):
         unit, session = row["unit"], row["session"]
@@ -99,7 +109,7 @@ def segment_detect(ctx: StageContext, params: SegmentParams) -> dict[str, pl.Dat
         protocol = _protocol(
             row["protocol_yaml"], where=f"sessions[{unit}/{session}].protocol_yaml"
         )
-        model = SENSOR_MODELS.get(row["sensor_model"] or "")
+        model = session_model(row)
         try:
             result = detect_segments(
                 sess_samples,
@@ -108,7 +118,7 @@ def segment_detect(ctx: StageContext, params: SegmentParams) -> dict[str, pl.Dat
                 sensor_model=model,
                 acc_raw_unit=row["acc_raw_unit"],
                 gyr_raw_unit=row["gyr_raw_unit"],
-                params=params,
+                params=SegmentParams.for_protocol(protocol, **declared),
             )
         except InputError as exc:
             raise InputError(f"{unit}/{session}: {exc}") from None

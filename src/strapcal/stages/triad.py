@@ -1,10 +1,9 @@
 """Stages ``fit.acc_triad`` and ``fit.gyr_triad``: the triad fits of Tables 2 and 4 per session.
 
-Per-axis conversion of the segment means (architecture section 4): with the ``fit.axis``
-coefficients (method ``axis_linear``) ``F_o = g0 (D - b_raw)/S_f`` (Eq. 10) and
-``w_o = (V - b_raw)/S_f`` (Eq. 17); without them the session's nominal sensor conversion
-(:mod:`strapcal.sensors`). Standard errors of the means are ``std / sqrt(n_eff)`` converted the
-same way.
+Thin adapters over :func:`strapcal.calibration.core.acc_triad` and
+:func:`~strapcal.calibration.core.gyr_triad` (the functions ``strapcal calibrate`` calls too):
+they pick each selected session's segments and conversion
+(:func:`strapcal.stages._common.session_conversion_of`) and write the results as tables.
 
 Outputs
 -------
@@ -24,22 +23,23 @@ from typing import Any, Literal
 import numpy as np
 import polars as pl
 
-from strapcal.errors import ConfigError, FitError
-from strapcal.fit.gravity import local_gravity
-from strapcal.fit.residuals import acc_forward_jacobian
-from strapcal.fit.triad import TriadFit, fit_acc_triad, fit_gyr_triad
+from strapcal.calibration import core
+from strapcal.calibration.conversion import Conversion
+from strapcal.calibration.result import COVARIANCE, Residuals, SensorResult
+from strapcal.calibration.site import Site
+from strapcal.errors import ConfigError
+from strapcal.fit.triad import TriadFit, norm_residual_keep
 from strapcal.fit.uncertainty import norm_sigma
-from strapcal.models import ACC_PARAMS, G0, acc_forward
+from strapcal.models import ACC_PARAMS
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
+from strapcal.segment.select import usable_segments
 from strapcal.stages._common import (
     concat_or_empty,
-    converted_means,
     example_tables,
-    mean_temp,
     optional_table,
     select_sessions,
-    session_means,
+    session_conversion_of,
     session_names,
 )
 
@@ -68,13 +68,24 @@ RESIDUALS: dict[str, pl.DataType] = {
 _METHODS = ("triad_lm", "paper_one_step")
 #: The modules both triad stages compute with (their source enters the cache keys).
 _MODULES = (
-    "strapcal.fit.triad",
-    "strapcal.fit.residuals",
+    "strapcal.calibration.conversion",
+    "strapcal.calibration.core",
+    "strapcal.calibration.result",
+    "strapcal.calibration.site",
+    "strapcal.datasets",
+    "strapcal.fit.ellipsoid",
+    "strapcal.fit.ferraris",
+    "strapcal.fit.gravity",
+    "strapcal.fit.handheld",
     "strapcal.fit.observability",
+    "strapcal.fit.residuals",
+    "strapcal.fit.triad",
     "strapcal.fit.uncertainty",
     "strapcal.models",
-    "strapcal.sensors",
+    "strapcal.protocols.model",
+    "strapcal.schemas",
     "strapcal.segment.select",
+    "strapcal.sensors",
     "strapcal.stages._common",
 )
 
@@ -110,23 +121,20 @@ class AccTriadParams:
     def __post_init__(self) -> None:
         object.__setattr__(self, "sessions", session_names(self.sessions, stage="fit.acc_triad"))
         object.__setattr__(self, "methods", _check_methods(self.methods, "fit.acc_triad"))
-        if self.g_local is not None and not (9.7 < float(self.g_local) < 9.9):
-            raise ConfigError(
-                f"fit.acc_triad: params.g_local={self.g_local!r} is not an Earth gravity "
-                "(9.7..9.9 m/s^2)"
-            )
-        if self.latitude_deg is not None:
-            local_gravity(latitude_deg=float(self.latitude_deg), height_m=float(self.height_m))
+        self.site()
+
+    def site(self) -> Site:
+        """The calibration site (:class:`strapcal.calibration.Site`)."""
+        return Site.declared(
+            gravity=self.g_local,
+            latitude_deg=self.latitude_deg,
+            height_m=self.height_m if self.latitude_deg is not None else None,
+            where="fit.acc_triad: params.g_local/latitude_deg",
+        )
 
     def gravity(self) -> float:
         """The gravity magnitude the fit uses."""
-        if self.g_local is not None:
-            return float(self.g_local)
-        if self.latitude_deg is not None:
-            return local_gravity(
-                latitude_deg=float(self.latitude_deg), height_m=float(self.height_m)
-            )
-        return G0
+        return self.site().gravity
 
 
 @dataclass(frozen=True)
@@ -197,42 +205,54 @@ def _finish(coeffs: list[pl.DataFrame], resid: list[pl.DataFrame]) -> dict[str, 
     params=AccTriadParams,
     inputs=("segments", "sessions"),
     optional_inputs=("axis",),
-    outputs={"coefficients": Table(COEFFICIENTS), "residuals": Table(RESIDUALS)},
-    modules=(*_MODULES, "strapcal.fit.gravity"),
+    outputs={
+        "coefficients": Table(COEFFICIENTS),
+        "residuals": Table(RESIDUALS),
+        "covariance": Table(COVARIANCE),
+    },
+    modules=_MODULES,
 )
 def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFrame]:
     """Accelerometer triad fit (Eq. 14, Table 2) of each selected static-pose session."""
     unit = ctx.unit or ""
     segments = ctx.table("segments")
     axis_t = optional_table(ctx, "axis")
-    g = params.gravity()
+    site = params.site()
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
+    covs: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
-        seg, acc = session_means("fit.acc_triad", segments, row, sensor="acc", axis=axis_t)
-        f_o, sigma = acc.value, acc.sigma  # Eq. (10)
-        g_dir = seg.select(["cmd_gx", "cmd_gy", "cmd_gz"]).to_numpy().astype(np.float64)
-        g_dir_arg = g_dir if np.all(np.isfinite(g_dir)) else None
-        temp = mean_temp(seg)
-        for method in params.methods:
-            fit = fit_acc_triad(f_o, sigma=sigma, g_local=g, method=method, g_dir=g_dir_arg)  # type: ignore[arg-type]
-            coeffs.append(fit.to_coefficients(unit=unit, session=row["session"], temp_c=temp))
+        seg = segments.filter(pl.col("session") == row["session"])
+        what = f"fit.acc_triad: session {row['session']!r}"
+        conv = session_conversion_of("acc", row, axis_t)
+        for o in core.acc_triad(seg, conversion=conv, site=site, methods=params.methods, what=what):
+            coeffs.append(o.result.to_coefficients(unit=unit, session=row["session"]))
+            covs.append(o.result.covariance_rows(unit=unit, session=row["session"]))
             resid.append(
                 _residual_rows(
-                    fit,
+                    o.fit,
                     unit=unit,
                     session=row["session"],
-                    seg_ids=seg["segment_id"].to_list(),
-                    se=norm_sigma(f_o, sigma),
+                    seg_ids=o.segments["segment_id"].to_list(),
+                    se=norm_sigma(o.means.value, o.means.sigma),
                 )
             )
-    return _finish(coeffs, resid)
+    return {**_finish(coeffs, resid), "covariance": concat_or_empty(covs, COVARIANCE)}
 
 
-def _acc_params_for(
-    acc: pl.DataFrame | None, unit: str, session: str, temp_c: float | None = None
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """The ``triad_lm`` accelerometer parameters (nominal where unobservable) and their se.
+def _acc_reference(
+    acc: pl.DataFrame | None,
+    unit: str,
+    session: str,
+    temp_c: float | None = None,
+    *,
+    conversion: Conversion,
+    covariance: pl.DataFrame | None = None,
+) -> SensorResult | None:
+    """The ``triad_lm`` accelerometer fit that is the gyro fit's gravity reference.
+
+    Its covariance comes from the ``acc_covariance`` input (the ``covariance`` output of
+    ``fit.acc_triad``); without it, the diagonal of the standard errors (correlations dropped).
 
     From the same session where it has an accelerometer fit, else from the accelerometer session
     nearest in temperature to ``temp_c`` (the accelerometer's own coefficients move with
@@ -259,14 +279,39 @@ def _acc_params_for(
     ses = dict(zip(rows["parameter"].to_list(), rows["se"].to_list(), strict=True))
     p = np.array([vals.get(n) or 0.0 for n in ACC_PARAMS], dtype=np.float64)
     se = np.array([ses.get(n) or 0.0 for n in ACC_PARAMS], dtype=np.float64)
-    return p, se
+    est = [n for n, v in zip(ACC_PARAMS, se, strict=True) if v > 0]
+    cov = np.diag(se[se > 0] ** 2)
+    chosen = rows["session"][0]
+    if covariance is not None and covariance.height:
+        c = covariance.filter(
+            (pl.col("session") == chosen)
+            & (pl.col("method") == "triad_lm")
+            & (pl.col("sensor") == "acc")
+            & ((pl.col("unit") == unit) if unit else pl.lit(True))
+        )
+        if c.height:
+            names = list(dict.fromkeys(c["row"].to_list()))
+            cov = c["value"].to_numpy().astype(np.float64).reshape(len(names), len(names))
+            est = names
+    return SensorResult(
+        sensor="acc",
+        method="triad_lm",
+        params={n: vals.get(n) for n in ACC_PARAMS},
+        se={n: ses.get(n) for n in ACC_PARAMS},
+        observable={n: n in est for n in ACC_PARAMS},
+        vector=p,
+        residuals=Residuals("norm", None, None, None, len(est), None, 0, None),
+        conversion=conversion,
+        cov=cov,
+        cov_names=tuple(est),
+    )
 
 
 @stage(
     "fit.gyr_triad",
     params=GyrTriadParams,
     inputs=("segments", "sessions"),
-    optional_inputs=("axis", "acc_triad"),
+    optional_inputs=("axis", "acc_triad", "acc_covariance"),
     outputs={"coefficients": Table(COEFFICIENTS), "residuals": Table(RESIDUALS)},
     modules=_MODULES,
 )
@@ -276,54 +321,32 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
     segments = ctx.table("segments")
     axis_t = optional_table(ctx, "axis")
     acc_t = optional_table(ctx, "acc_triad")
+    acc_cov = optional_table(ctx, "acc_covariance")
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
-        seg, gyr = session_means("fit.gyr_triad", segments, row, sensor="gyr", axis=axis_t)
-        w_o, sigma = gyr.value, gyr.sigma  # Eq. (17)
-        w_ref = seg.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
-        if not np.all(np.isfinite(w_ref)):
-            raise FitError(
-                f"fit.gyr_triad: session {row['session']!r} has rate plateaus without a commanded "
-                "rate vector (cmd_w*): use a rate-table protocol"
+        seg = segments.filter(pl.col("session") == row["session"])
+        what = f"fit.gyr_triad: session {row['session']!r}"
+        conv = session_conversion_of("gyr", row, axis_t)
+        rate = usable_segments(seg, "rate")
+        acc = _acc_reference(
+            acc_t, unit, row["session"], core.mean_temp(rate),
+            conversion=session_conversion_of("acc", row, axis_t), covariance=acc_cov,
+        )  # fmt: skip
+        for o in core.gyr_triad(
+            seg, conversion=conv, acc=acc, methods=params.methods, residual=params.residual,
+            what=what,
+        ):  # fmt: skip
+            coeffs.append(o.result.to_coefficients(unit=unit, session=row["session"]))
+            w_ref = o.segments.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
+            w_o, sigma = o.means.value, o.means.sigma
+            norm = o.fit.residual_kind == "norm"
+            keep = norm_residual_keep(w_ref) if norm else np.ones(len(w_ref), bool)
+            se = norm_sigma(w_o[keep], sigma[keep]) if norm else np.sqrt(np.sum(sigma**2, axis=1))
+            ids = [i for i, k in zip(o.segments["segment_id"].to_list(), keep, strict=True) if k]
+            resid.append(
+                _residual_rows(o.fit, unit=unit, session=row["session"], seg_ids=ids, se=se)
             )
-        gkw: dict[str, Any] = {}
-        acc_p = _acc_params_for(acc_t, unit, row["session"], mean_temp(seg))
-        if acc_p is not None:
-            p_acc, se_acc = acc_p
-            acc = converted_means(seg, sensor="acc", session_row=row, axis=axis_t)
-            f_acc = acc.value  # Eq. (10)
-            # the coefficients table holds standard errors only: correlations are dropped
-            est = np.flatnonzero(se_acc > 0)
-            gkw = {
-                "gravity": acc_forward(p_acc, f_acc),  # Eq. (14)
-                "gravity_sigma": np.maximum(acc.sigma, 1e-12),
-                "gravity_jac": acc_forward_jacobian(p_acc, f_acc)[:, :, est],
-                "gravity_param_cov": np.diag(se_acc[est] ** 2),
-            }
-        temp = mean_temp(seg)
-        for method in params.methods:
-            fit = fit_gyr_triad(
-                w_o,
-                sigma=sigma,
-                w_ref=w_ref,
-                method=method,  # type: ignore[arg-type]
-                residual=params.residual,
-                **gkw,
-            )
-            coeffs.append(fit.to_coefficients(unit=unit, session=row["session"], temp_c=temp))
-            keep = (
-                np.linalg.norm(w_ref, axis=1) >= 1.0
-                if fit.residual_kind == "norm"
-                else np.ones(len(w_ref), bool)
-            )
-            se = (
-                norm_sigma(w_o[keep], sigma[keep])
-                if fit.residual_kind == "norm"
-                else np.sqrt(np.sum(sigma**2, axis=1))
-            )
-            ids = [i for i, k in zip(seg["segment_id"].to_list(), keep, strict=True) if k]
-            resid.append(_residual_rows(fit, unit=unit, session=row["session"], seg_ids=ids, se=se))
     return _finish(coeffs, resid)
 
 

@@ -45,6 +45,7 @@ stages:
       sessions: ingest.sessions
       axis: axis.coefficients
       acc_triad: acc_triad.coefficients
+      acc_covariance: acc_triad.covariance
 
   acc_convex:
     uses: fit.acc_convex

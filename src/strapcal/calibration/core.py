@@ -1,0 +1,678 @@
+"""The calibration of one session, shared by the pipeline stages and the one-shot command.
+
+Pure functions: tables and arrays in, :class:`~strapcal.calibration.result.SensorResult` out; no
+I/O. The stages (``fit.acc_triad``, ``fit.gyr_triad``, ``fit.ferraris``, ``fit.handheld``) and
+:func:`strapcal.api.calibrate_file` (``strapcal calibrate``) are thin adapters over these, so the
+same recording gives the same coefficients and standard errors on both paths.
+
+* :func:`session_conversions` -- which per-axis conversion a session's parameters perturb: the
+  per-axis fits, the sensor model, the SI unit, or (raw counts of an unknown sensor) the data.
+* :func:`acc_triad`, :func:`gyr_triad` -- the triad fits of Tables 2 and 4 on segment means.
+* :func:`ferraris`, :func:`handheld` -- both triads without a rate table, from raw samples.
+* :func:`calibrate_session` -- one recording end to end, choosing the method from its protocol.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+import polars as pl
+from numpy.typing import NDArray
+
+from strapcal.calibration.conversion import Conversion, Sensor, si_conversion
+from strapcal.calibration.result import Residuals, SensorResult
+from strapcal.calibration.site import Site
+from strapcal.errors import ConfigError, FitError
+from strapcal.fit.triad import TriadFit, norm_residual_keep
+from strapcal.models import ACC_PARAMS, GYR_PARAMS
+from strapcal.protocols.model import Protocol
+from strapcal.schemas import ACC, AXES, GYR
+from strapcal.segment.select import usable_segments
+from strapcal.sensors import SensorModel
+
+__all__ = [
+    "ROTATION_METHODS",
+    "TRIAD_METHODS",
+    "ConvertedMeans",
+    "SessionCalibration",
+    "acc_triad",
+    "axis_conversion",
+    "calibrate_session",
+    "converted_means",
+    "data_acc_conversion",
+    "ferraris",
+    "from_triad",
+    "gravity_reference",
+    "gyr_triad",
+    "handheld",
+    "nominal_conversion",
+    "norm_residual_keep",
+    "rotation_method",
+    "segment_means",
+    "session_conversions",
+]
+
+Array = NDArray[np.float64]
+TRIAD_METHODS = ("triad_lm", "paper_one_step")
+ROTATION_METHODS = ("handheld", "ferraris")
+
+# --------------------------------------------------------------------------- conversions
+
+
+def nominal_conversion(model: SensorModel, sensor: Sensor) -> Conversion:
+    """The datasheet conversion of ``model`` for ``sensor``."""
+    conv = model.acc if sensor == "acc" else model.gyr
+    return Conversion.of(
+        sensor,
+        offset=conv.offset,
+        scale=conv.scale,
+        raw_unit=conv.raw_unit,
+        source=f"nominal {model.name}",
+    )
+
+
+def axis_conversion(
+    sensor: Sensor, axis: pl.DataFrame | None, session: str, raw_unit: str
+) -> Conversion | None:
+    """The ``fit.axis`` (``axis_linear``) conversion of ``session``, else of the first axis
+    session, else ``None``."""
+    if axis is None or axis.height == 0:
+        return None
+    rows = axis.filter((pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear"))
+    same = rows.filter(pl.col("session") == session)
+    rows = same if same.height else rows
+    if rows.height == 0:
+        return None
+    first = rows["session"].sort()[0]
+    rows = rows.filter(pl.col("session") == first)
+    vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
+    try:
+        scale = np.array([vals[f"S_f_{a}"] for a in AXES], dtype=np.float64)
+        offset = np.array([vals[f"b_raw_{a}"] for a in AXES], dtype=np.float64)
+    except (KeyError, TypeError):
+        return None
+    if scale.size != 3 or not np.all(np.isfinite(scale)) or np.any(scale == 0):
+        return None
+    return Conversion.of(
+        sensor, offset=offset, scale=scale, raw_unit=raw_unit, source=f"fit.axis ({first})"
+    )
+
+
+def session_conversions(
+    *,
+    model: SensorModel | None,
+    acc_raw_unit: str,
+    gyr_raw_unit: str,
+    session: str = "",
+    axis: pl.DataFrame | None = None,
+) -> tuple[Conversion | None, Conversion | None]:
+    """The conversions of a session's accelerometer and gyro: its own (or the first) per-axis
+    fit, else the sensor model's nominal one, else the exact one of an SI unit; ``None`` where
+    none is declared (raw counts of an unknown sensor: the conversion comes from the data)."""
+    out: list[Conversion | None] = []
+    for sensor, unit in (("acc", acc_raw_unit), ("gyr", gyr_raw_unit)):
+        s: Sensor = "acc" if sensor == "acc" else "gyr"
+        conv = axis_conversion(s, axis, session, unit)
+        if conv is None and model is not None:
+            conv = nominal_conversion(model, s)
+        if conv is None:
+            conv = si_conversion(s, unit)
+        out.append(conv)
+    return out[0], out[1]
+
+
+def data_acc_conversion(raw_means: Array, *, raw_unit: str, site: Site) -> Conversion:
+    """Per-axis accelerometer conversion from the static poses themselves: the ellipsoid through
+    their raw means (:func:`strapcal.fit.ellipsoid.fit_ellipsoid`; no prior needed).
+
+    Raises
+    ------
+    FitError
+        Fewer than 9 poses, or poses that do not span all directions.
+    """
+    from strapcal.fit.ellipsoid import fit_ellipsoid
+
+    n = int(raw_means.shape[0])
+    if n < 9:
+        raise FitError(
+            f"{n} usable static poses: the accelerometer conversion from raw counts needs at "
+            "least 9 in varied orientations (better 20-40)"
+        )
+    start = fit_ellipsoid(x=raw_means, radius=site.gravity, shape="full").start()
+    return Conversion.of(
+        "acc",
+        offset=start.offset,
+        scale=start.scale,
+        raw_unit=raw_unit,
+        source=f"data: ellipsoid through {n} static poses",
+    )
+
+
+# --------------------------------------------------------------------------- segment means
+
+
+def segment_means(seg: pl.DataFrame, sensor: Sensor) -> tuple[Array, Array]:
+    """Raw segment means of ``sensor`` and their standard errors ``std / sqrt(n_eff)`` (null or
+    below 1 counts as 1)."""
+    cols = ACC if sensor == "acc" else GYR
+    neff = "n_eff_acc" if sensor == "acc" else "n_eff_gyr"
+    mean = seg.select([f"mean_{c}" for c in cols]).to_numpy().astype(np.float64)
+    std = seg.select([f"std_{c}" for c in cols]).to_numpy().astype(np.float64)
+    n_eff = np.maximum(seg[neff].fill_null(1.0).to_numpy().astype(np.float64), 1.0)
+    return mean, std / np.sqrt(n_eff)[:, None]
+
+
+@dataclass(frozen=True)
+class ConvertedMeans:
+    """Segment means of one sensor, raw and converted (``F_o`` m/s^2 or ``w_o`` deg/s), with
+    standard errors, and the conversion used."""
+
+    raw: Array
+    raw_se: Array
+    value: Array
+    sigma: Array
+    conversion: Conversion
+
+
+def converted_means(seg: pl.DataFrame, conversion: Conversion) -> ConvertedMeans:
+    """The segment means of ``conversion.sensor`` converted (Eq. 10 / 17)."""
+    raw, raw_se = segment_means(seg, conversion.sensor)
+    return ConvertedMeans(
+        raw=raw,
+        raw_se=raw_se,
+        value=conversion.to_physical(raw),
+        sigma=conversion.sigma_to_physical(raw_se),
+        conversion=conversion,
+    )
+
+
+def mean_temp(seg: pl.DataFrame) -> float | None:
+    """Mean ``temp_c`` of the segments, ``None`` without any."""
+    if "temp_c" not in seg.columns:
+        return None
+    t = seg["temp_c"].drop_nulls()
+    return float(t.mean()) if t.len() else None  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- triad fits
+
+
+def from_triad(
+    fit: TriadFit,
+    conversion: Conversion,
+    *,
+    temp_c: float | None = None,
+    method: str | None = None,
+    notes: Sequence[str] = (),
+) -> SensorResult:
+    """A :class:`SensorResult` of a triad fit."""
+    return SensorResult(
+        sensor=fit.sensor,
+        method=method or fit.method,
+        params=dict(fit.params),
+        se=dict(fit.se),
+        observable=dict(fit.observable),
+        vector=np.asarray(fit.vector, dtype=np.float64),
+        residuals=Residuals(
+            kind=fit.residual_kind,
+            rms_before=fit.residual_rms_before,
+            rms_after=fit.residual_rms_after,
+            chi2_reduced=fit.chi2_reduced,
+            rank=fit.rank,
+            condition_number=fit.condition_number,
+            n_iter=fit.n_iter,
+            converged=fit.converged,
+        ),
+        conversion=conversion,
+        cov=np.asarray(fit.cov, dtype=np.float64),
+        cov_names=tuple(fit.cov_names),
+        notes=(*fit.notes, *notes),
+        temp_c=temp_c,
+    )
+
+
+def _require_converged(result: SensorResult, what: str) -> None:
+    if result.residuals.converged is False:
+        raise FitError(
+            f"{what}: the {result.sensor} {result.method} fit did not converge after "
+            f"{result.residuals.n_iter} iterations; check the segments (strapcal calibrate --json "
+            "lists them) or the conversion"
+        )
+
+
+@dataclass(frozen=True)
+class TriadOutcome:
+    """A triad fit with the segment means it was made from (for residual rows)."""
+
+    result: SensorResult
+    fit: TriadFit
+    means: ConvertedMeans
+    segments: pl.DataFrame
+
+
+def acc_triad(
+    seg: pl.DataFrame,
+    *,
+    conversion: Conversion,
+    site: Site,
+    methods: Sequence[str] = TRIAD_METHODS,
+    what: str = "acc triad",
+) -> list[TriadOutcome]:
+    """Eq. (14) fits of the usable static segments ``seg`` (one per method).
+
+    Commanded gravity directions (``cmd_g*``) are used where every pose has one.
+    """
+    from strapcal.fit.triad import fit_acc_triad
+
+    static = usable_segments(seg, "static")
+    if static.height == 0:
+        raise FitError(f"{what}: no accepted static segment")
+    means = converted_means(static, conversion)
+    g_dir = static.select(["cmd_gx", "cmd_gy", "cmd_gz"]).to_numpy().astype(np.float64)
+    g_dir_arg = g_dir if np.all(np.isfinite(g_dir)) else None
+    temp = mean_temp(static)
+    out: list[TriadOutcome] = []
+    for method in methods:
+        try:
+            fit = fit_acc_triad(
+                means.value,
+                sigma=means.sigma,
+                g_local=site.gravity,
+                method=method,  # type: ignore[arg-type]
+                g_dir=g_dir_arg,
+            )
+        except FitError as exc:
+            raise FitError(f"{what}: {exc}") from None
+        result = from_triad(fit, conversion, temp_c=temp)
+        _require_converged(result, what)
+        out.append(TriadOutcome(result=result, fit=fit, means=means, segments=static))
+    return out
+
+
+def gravity_reference(acc: SensorResult, f_acc: ConvertedMeans) -> dict[str, Any]:
+    """What :func:`strapcal.fit.triad.fit_gyr_triad` needs of the calibrated gravity during the
+    rate plateaus: the calibrated accelerometer means, their noise, and the Jacobian and
+    covariance over the accelerometer parameters ``acc`` estimated."""
+    from strapcal.fit.residuals import acc_forward_jacobian
+    from strapcal.models import acc_forward
+
+    idx = [acc.names.index(n) for n in acc.cov_names]
+    return {
+        "gravity": acc_forward(acc.vector, f_acc.value),  # Eq. (14)
+        "gravity_sigma": np.maximum(f_acc.sigma, 1e-12),
+        "gravity_jac": acc_forward_jacobian(acc.vector, f_acc.value)[:, :, idx],
+        "gravity_param_cov": acc.cov,
+    }
+
+
+def gyr_triad(
+    seg: pl.DataFrame,
+    *,
+    conversion: Conversion,
+    acc: SensorResult | None,
+    methods: Sequence[str] = TRIAD_METHODS,
+    residual: Literal["auto", "norm", "vector"] = "auto",
+    what: str = "gyr triad",
+) -> list[TriadOutcome]:
+    """Eq. (15) fits of the usable rate plateaus ``seg`` against their commanded rates, with the
+    accelerometer fit ``acc`` (same or another session) as the gravity reference."""
+    from strapcal.fit.triad import fit_gyr_triad
+
+    rate = usable_segments(seg, "rate")
+    if rate.height == 0:
+        raise FitError(f"{what}: no accepted rate plateau")
+    means = converted_means(rate, conversion)
+    w_ref = rate.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
+    if not np.all(np.isfinite(w_ref)):
+        raise FitError(
+            f"{what}: rate plateaus without a commanded rate vector (cmd_w*): use a rate-table "
+            "protocol"
+        )
+    gkw: dict[str, Any] = {}
+    if acc is not None:
+        gkw = gravity_reference(acc, converted_means(rate, acc.conversion))
+    temp = mean_temp(rate)
+    out: list[TriadOutcome] = []
+    for method in methods:
+        try:
+            fit = fit_gyr_triad(
+                means.value,
+                sigma=means.sigma,
+                w_ref=w_ref,
+                method=method,  # type: ignore[arg-type]
+                residual=residual,
+                **gkw,
+            )
+        except FitError as exc:
+            raise FitError(f"{what}: {exc}") from None
+        result = from_triad(fit, conversion, temp_c=temp)
+        _require_converged(result, what)
+        out.append(TriadOutcome(result=result, fit=fit, means=means, segments=rate))
+    return out
+
+
+# --------------------------------------------------------------------------- rotations
+
+
+def _raw(samples: pl.DataFrame, sensor: Sensor) -> Array:
+    return samples.select(list(ACC if sensor == "acc" else GYR)).to_numpy().astype(np.float64)
+
+
+def ferraris(
+    samples: pl.DataFrame,
+    segments: pl.DataFrame,
+    protocol: Protocol,
+    *,
+    acc_conversion: Conversion,
+    gyr_conversion: Conversion,
+    site: Site,
+    sample_rate_hz: float,
+    angle_tol: float = 0.1,
+    what: str = "ferraris",
+) -> tuple[SensorResult, SensorResult]:
+    """Both triads from six poses and three known-angle rotations (Ferraris et al.).
+
+    ``samples`` are the session's samples in time order (the segments' ``i_start``/``i_end``
+    index them).
+    """
+    from strapcal.fit.ferraris import FERRARIS_POSES, FERRARIS_ROTATIONS, fit_ferraris
+    from strapcal.fit.ferraris import ferraris_sections as sections_of
+    from strapcal.models import acc_forward
+
+    accepted = segments.filter(pl.col("rejected").is_null()).sort("t_start")
+    sections, angle, missing = sections_of(accepted, protocol)
+    if missing:
+        raise FitError(
+            f"{what}: no accepted segment for the Ferraris step {missing[0]!r} "
+            f"({len(sections)} of 9 found); check the recording follows the protocol's order"
+        )
+    f_o = acc_conversion.to_physical(_raw(samples, "acc"))  # Eq. (10)
+    w_o = gyr_conversion.to_physical(_raw(samples, "gyr"))  # Eq. (17)
+    try:
+        fit = fit_ferraris(
+            acc=f_o,
+            gyr=w_o,
+            sections=sections,
+            sample_rate_hz=sample_rate_hz,
+            g_local=site.gravity,
+            expected_angle_deg=angle,
+            angle_tol=angle_tol,
+        )
+    except FitError as exc:
+        raise FitError(f"{what}: {exc}") from None
+    acc_obs = np.asarray(fit.acc_observable, dtype=bool)
+    acc_vec = np.where(acc_obs, fit.acc_params, 0.0)  # S_nl held at 0
+    poses = np.array([f_o[slice(*sections[k])].mean(axis=0) for k in FERRARIS_POSES])
+    norm_before = np.linalg.norm(poses, axis=1) - site.gravity
+    norm_after = np.linalg.norm(acc_forward(acc_vec, poses), axis=1) - site.gravity
+    angles = np.array([fit.angles_deg[k] for k in FERRARIS_ROTATIONS])
+    temp = mean_temp(accepted)
+
+    def table(
+        names: tuple[str, ...], val: Array, se: Array, obs: NDArray[np.bool_]
+    ) -> tuple[dict[str, float | None], dict[str, float | None], dict[str, bool]]:
+        ok = [bool(o) for o in obs]
+        return (
+            {n: (float(val[j]) if ok[j] else None) for j, n in enumerate(names)},
+            {
+                n: (float(se[j]) if ok[j] and np.isfinite(se[j]) else None)
+                for j, n in enumerate(names)
+            },
+            {n: ok[j] for j, n in enumerate(names)},
+        )
+
+    a_p, a_s, a_o = table(ACC_PARAMS, fit.acc_params, fit.acc_se, acc_obs)
+    g_p, g_s, g_o = table(GYR_PARAMS, fit.gyr_params, fit.gyr_se, np.ones(12, dtype=bool))
+    acc = SensorResult(
+        sensor="acc",
+        method="ferraris",
+        params=a_p,
+        se=a_s,
+        observable=a_o,
+        vector=acc_vec,
+        residuals=Residuals(
+            kind="norm",
+            rms_before=float(np.sqrt(np.mean(norm_before**2))),
+            rms_after=float(np.sqrt(np.mean(norm_after**2))),
+            chi2_reduced=None,
+            rank=int(acc_obs.sum()),
+            condition_number=float(np.linalg.cond(fit.acc_box)),
+            n_iter=1,
+            converged=None,
+        ),
+        conversion=acc_conversion,
+        notes=("closed form over the six poses; S_nl not observable (held at 0)",),
+        temp_c=temp,
+    )
+    gyr = SensorResult(
+        sensor="gyr",
+        method="ferraris",
+        params=g_p,
+        se=g_s,
+        observable=g_o,
+        vector=np.asarray(fit.gyr_params, dtype=np.float64),
+        residuals=Residuals(
+            kind="rotation_angle_deg",
+            rms_before=float(np.sqrt(np.mean((angles - angle) ** 2))),
+            rms_after=None,
+            chi2_reduced=None,
+            rank=12,
+            condition_number=float(np.linalg.cond(fit.gyr_box)),
+            n_iter=1,
+            converged=None,
+        ),
+        conversion=gyr_conversion,
+        notes=(
+            "closed form: three rotations determine the 3x3 gyro map exactly (no residual)",
+            "integrated angles "
+            + ", ".join(f"{k} {fit.angles_deg[k]:.2f}" for k in FERRARIS_ROTATIONS)
+            + f" deg (expected {angle:.0f}) at {sample_rate_hz:.6g} Hz",
+        ),
+        temp_c=temp,
+    )
+    return acc, gyr
+
+
+def handheld(
+    samples: pl.DataFrame,
+    segments: pl.DataFrame,
+    *,
+    acc_conversion: Conversion,
+    gyr_conversion: Conversion,
+    site: Site,
+    gyr_rails: tuple[float, float] | None = None,
+    fix_nonlinearity: bool = True,
+    what: str = "handheld",
+) -> tuple[SensorResult, SensorResult]:
+    """Both triads from static poses in unknown orientations and the free rotations between
+    them (Tedaldi et al.; :func:`strapcal.fit.handheld.fit_handheld`).
+
+    ``gyr_rails`` are the gyro's declared output rails (raw units): a motion with a sample on
+    them cannot be integrated and is dropped. Undeclared rails are never guessed.
+    """
+    from strapcal.fit.handheld import fit_handheld
+    from strapcal.models import GYR_UOM
+
+    static = usable_segments(segments, "static")
+    if static.height == 0:
+        raise FitError(f"{what}: no accepted static segment")
+    xa, xg = _raw(samples, "acc"), _raw(samples, "gyr")
+    sat = None
+    if gyr_rails is not None and np.all(np.isfinite(gyr_rails)):
+        lo, hi = gyr_rails
+        sat = np.any((xg <= lo) | (xg >= hi), axis=1)
+    try:
+        fit = fit_handheld(
+            t=samples["t"].to_numpy().astype(np.float64),
+            f_o=acc_conversion.to_physical(xa),  # Eq. (10)
+            w_o=gyr_conversion.to_physical(xg),  # Eq. (17)
+            static=static.select(["i_start", "i_end"]).to_numpy().astype(np.int64),
+            g_local=site.gravity,
+            saturated=sat,
+            acc_fixed={f"S_nl_{a}": 0.0 for a in AXES} if fix_nonlinearity else None,
+        )
+    except FitError as exc:
+        raise FitError(f"{what}: {exc}") from None
+    temp = mean_temp(static)
+    acc = from_triad(fit.acc, acc_conversion, temp_c=temp, method="handheld")
+    dropped = tuple(f"motion after pose {k} dropped: {why}" for k, why in fit.dropped)
+    gyr = SensorResult(
+        sensor="gyr",
+        method="handheld",
+        params=dict(fit.gyr_params),
+        se=dict(fit.gyr_se),
+        observable=dict(fit.gyr_observable),
+        vector=np.asarray(fit.gyr_vector, dtype=np.float64),
+        residuals=Residuals(
+            kind="gravity_direction_deg",
+            rms_before=None,
+            rms_after=fit.residual_rms_deg,
+            chi2_reduced=None,
+            rank=fit.rank,
+            condition_number=fit.condition,
+            n_iter=fit.n_iter,
+            converged=fit.converged,
+        ),
+        conversion=gyr_conversion,
+        notes=(
+            f"{fit.n_motions} motions between {fit.n_poses} poses; residual: angle between "
+            "the integrated and the observed gravity direction, deg",
+            *fit.notes,
+            *dropped,
+        ),
+        temp_c=temp,
+    )
+    assert set(GYR_UOM) == set(gyr.params)
+    _require_converged(gyr, what)
+    return acc, gyr
+
+
+def rotation_method(protocol: Protocol) -> str | None:
+    """``ferraris`` when the protocol has the Ferraris step labels, ``handheld`` when it has
+    free rotations and no rate plateaus, else ``None`` (rate-table and static protocols)."""
+    from strapcal.fit.ferraris import FERRARIS_POSES, FERRARIS_ROTATIONS
+
+    labels = {s.label for s in protocol.steps}
+    kinds = {s.kind for s in protocol.steps}
+    if set(FERRARIS_POSES + FERRARIS_ROTATIONS) <= labels:
+        return "ferraris"
+    if "rotation" in kinds and "rate" not in kinds:
+        return "handheld"
+    return None
+
+
+# --------------------------------------------------------------------------- one session
+
+
+@dataclass(frozen=True)
+class SessionCalibration:
+    """Every fit of one recording: ``results[(sensor, method)]``, the method reported first, the
+    conversions used and why the gyro was not calibrated (``None`` when it was)."""
+
+    results: dict[tuple[str, str], SensorResult]
+    method: str
+    conversions: dict[str, Conversion]
+    gyro_reason: str | None = None
+    notes: tuple[str, ...] = field(default=())
+
+    def with_note(self, note: str) -> SessionCalibration:
+        return replace(self, notes=(*self.notes, note))
+
+
+def calibrate_session(
+    samples: pl.DataFrame,
+    segments: pl.DataFrame,
+    protocol: Protocol,
+    *,
+    site: Site,
+    acc_conversion: Conversion | None,
+    gyr_conversion: Conversion | None,
+    sample_rate_hz: float,
+    method: str | None = None,
+    model: SensorModel | None = None,
+    acc_raw_unit: str = "counts",
+    rate_segments: pl.DataFrame | None = None,
+    what: str = "",
+) -> SessionCalibration:
+    """Calibrate one recording (see the module docstring).
+
+    ``method`` defaults to the protocol's rotation method (``ferraris``/``handheld``) or
+    ``triad_lm``. ``rate_segments`` are rate plateaus of a separate rate-table recording (already
+    detected) for the gyro triad. ``None`` conversions come from the data.
+    """
+    label = what or "calibrate"
+    inferred = rotation_method(protocol)
+    if method is None:
+        method = inferred if inferred is not None and rate_segments is None else "triad_lm"
+    if method == "ferraris" and inferred != "ferraris":
+        raise ConfigError(
+            f"{label}: --method ferraris needs a protocol with the steps x_p .. z_rot; "
+            f"{protocol.name!r} has none: use --protocol ferraris"
+        )
+    if method in ROTATION_METHODS and rate_segments is not None:
+        raise ConfigError(
+            f"{label}: --method {method} calibrates the gyro from the rotations; drop the "
+            "rate-table recording (or use --method triad_lm)"
+        )
+    if acc_conversion is None:
+        raw, _ = segment_means(usable_segments(segments, "static"), "acc")
+        try:
+            acc_conversion = data_acc_conversion(raw, raw_unit=acc_raw_unit, site=site)
+        except FitError as exc:
+            raise FitError(f"{label}: {exc}") from None
+    if gyr_conversion is None:
+        raise FitError(
+            f"{label}: the gyro raw unit has no declared conversion; declare a sensor model "
+            "(--sensor-model) or the gyro's SI unit"
+        )
+    convs = {"acc": acc_conversion, "gyr": gyr_conversion}
+    results: dict[tuple[str, str], SensorResult] = {}
+    rails = None
+    if model is not None:
+        rails = (float(np.min(model.gyr.rail_low)), float(np.max(model.gyr.rail_high)))
+    if method == "ferraris":
+        a, g = ferraris(
+            samples,
+            segments,
+            protocol,
+            acc_conversion=acc_conversion,
+            gyr_conversion=gyr_conversion,
+            site=site,
+            sample_rate_hz=sample_rate_hz,
+            what=label,
+        )
+        results = {("acc", "ferraris"): a, ("gyr", "ferraris"): g}
+        return SessionCalibration(results=results, method=method, conversions=convs)
+    if method == "handheld":
+        a, g = handheld(
+            samples,
+            segments,
+            acc_conversion=acc_conversion,
+            gyr_conversion=gyr_conversion,
+            site=site,
+            gyr_rails=rails,
+            what=label,
+        )
+        results = {("acc", "handheld"): a, ("gyr", "handheld"): g}
+        return SessionCalibration(results=results, method=method, conversions=convs)
+    accs = acc_triad(segments, conversion=acc_conversion, site=site, what=label)
+    for o in accs:
+        results[("acc", o.result.method)] = o.result
+    rate_seg = segments if rate_segments is None else rate_segments
+    gyro_reason = None
+    if usable_segments(rate_seg, "rate").height:
+        acc_ref = results[("acc", "triad_lm")]
+        for o in gyr_triad(rate_seg, conversion=gyr_conversion, acc=acc_ref, what=label):
+            results[("gyr", o.result.method)] = o.result
+    elif rate_segments is not None:
+        raise FitError(f"{label}: no accepted rate plateau in the gyro recording")
+    else:
+        gyro_reason = "no rate plateaus"
+        if inferred is not None:
+            gyro_reason += f": use --method {inferred} to calibrate it from the rotations"
+    return SessionCalibration(
+        results=results, method=method, conversions=convs, gyro_reason=gyro_reason
+    )

@@ -1,0 +1,288 @@
+"""One recording file to a calibration: reader, segment detection, :func:`calibrate_session`.
+
+:func:`calibrate_file` is what ``strapcal calibrate`` runs (and :func:`strapcal.api.calibrate_file`
+exposes). It reads through the same readers as ``strapcal import``
+(:func:`strapcal.ingest.recording.read_recording`), detects segments with the same rule as the
+``segment.detect`` stage, and fits with the same functions as the fit stages.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from strapcal.calibration.conversion import ACC_SI, GYR_SI, Conversion
+from strapcal.calibration.core import (
+    ROTATION_METHODS,
+    TRIAD_METHODS,
+    SessionCalibration,
+    calibrate_session,
+    session_conversions,
+)
+from strapcal.calibration.result import finite_or_none
+from strapcal.calibration.site import Site
+from strapcal.errors import ConfigError, FitError
+from strapcal.protocols.model import Protocol
+from strapcal.sensors import SensorModel
+
+__all__ = ["FileCalibration", "calibrate_file", "parse_raw_units", "protocol_of"]
+
+#: Raw units accepted without a sensor model: the SI-like ones and ``counts`` (conversion from
+#: the data).
+RAW_UNITS = {"acc": (*ACC_SI, "counts"), "gyr": (*GYR_SI, "counts")}
+
+
+def parse_raw_units(text: str | None) -> dict[str, str]:
+    """``acc=UNIT,gyr=UNIT`` to ``{"acc": ..., "gyr": ...}`` (defaults ``m/s^2``, ``deg/s``)."""
+    units = {"acc": "m/s^2", "gyr": "deg/s"}
+    for part in (text or "").split(","):
+        if not part.strip():
+            continue
+        key, _, val = part.partition("=")
+        key, val = key.strip(), val.strip()
+        if key not in units:
+            raise ConfigError(f"--raw-units: unknown group {key!r}; use acc=UNIT,gyr=UNIT")
+        if val not in RAW_UNITS[key]:
+            raise ConfigError(
+                f"--raw-units {key}={val}: without --sensor-model the raw unit must be one of "
+                f"{', '.join(RAW_UNITS[key])}"
+            )
+        units[key] = val
+    return units
+
+
+def protocol_of(name: str) -> Protocol:
+    """A shipped protocol by name, or a protocol YAML file."""
+    from strapcal.protocols import loader
+
+    p = Path(name)
+    if p.suffix in (".yaml", ".yml") and p.is_file():
+        return loader.read(p)
+    return loader.get(name)
+
+
+@dataclass(frozen=True)
+class FileCalibration:
+    """The calibration of one file: the fits, the segments (with ``_file``), the sample rate."""
+
+    calibration: SessionCalibration
+    segments: pl.DataFrame
+    sample_rate_hz: float
+    protocol: Protocol
+
+    def document(self) -> dict[str, Any]:
+        """The JSON document of ``strapcal calibrate --json``: ``coefficients``, ``segments``,
+        ``residuals`` (per sensor and method), ``conversions`` and ``gyro``."""
+        cal = self.calibration
+        coefficients: list[dict[str, Any]] = []
+        residuals: dict[str, Any] = {}
+        for (sensor, m), res in cal.results.items():
+            coefficients.extend(res.coefficient_dicts())
+            residuals.setdefault(sensor, {})[m] = res.summary()
+        acc_fit = cal.results.get(("acc", cal.method))
+        gyr_fit = cal.results.get(("gyr", cal.method))
+        segments: list[dict[str, Any]] = []
+        from strapcal.models import acc_forward, gyr_forward
+
+        for row in self.segments.sort(["_file", "t_start"]).to_dicts():
+            grp = "acc" if row["kind"] == "static" else "gyr"
+            raw = [float(row[f"mean_{grp}_{a}"]) for a in "xyz"]
+            fit = acc_fit if grp == "acc" else gyr_fit
+            cal_mean: list[float] | None = None
+            if fit is not None and fit.determined:
+                f_o = fit.conversion.to_physical(np.array([raw]))
+                fwd = acc_forward if grp == "acc" else gyr_forward
+                cal_mean = fwd(fit.vector, f_o)[0].tolist()
+            segments.append(
+                {
+                    "kind": row["kind"],
+                    "t_start": float(row["t_start"]),
+                    "t_end": float(row["t_end"]),
+                    "n": int(row["n"]),
+                    "raw_mean": raw,
+                    "calibrated_mean": cal_mean,
+                    "rejected": row["rejected"],
+                }
+            )
+        conversions = {
+            s: {
+                "offset": list(c.offset),
+                "scale": list(c.scale),
+                "raw_unit": c.raw_unit,
+                "source": c.source,
+            }
+            for s, c in cal.conversions.items()
+        }
+        return {
+            "method": cal.method,
+            "coefficients": coefficients,
+            "segments": segments,
+            "residuals": residuals,
+            "conversions": conversions,
+            "gyro": {
+                "calibrated": cal.gyro_reason is None,
+                "reason": cal.gyro_reason,
+            },
+            "sample_rate_hz": finite_or_none(self.sample_rate_hz),
+        }
+
+
+def _detect(
+    samples: pl.DataFrame,
+    *,
+    protocol: Protocol,
+    rate: float,
+    model: SensorModel | None,
+    units: dict[str, str],
+    source: str,
+) -> pl.DataFrame:
+    from strapcal.segment import SegmentParams, detect_segments
+
+    result = detect_segments(
+        samples,
+        protocol=protocol,
+        sample_rate_hz=rate,
+        sensor_model=model,
+        acc_raw_unit=units["acc"],
+        gyr_raw_unit=units["gyr"],
+        params=SegmentParams.for_protocol(protocol),
+    )
+    return result.segments.with_columns(pl.lit(source).alias("_file"))
+
+
+def calibrate_file(
+    file: Path,
+    *,
+    protocol: str,
+    fmt: str | None = None,
+    gyro_file: Path | None = None,
+    sections: Path | None = None,
+    rate_file: Path | None = None,
+    rate_protocol: str = "eighteen_rate",
+    sensor_model: SensorModel | None = None,
+    raw_units: dict[str, str] | None = None,
+    sample_rate_hz: float | None = None,
+    time_unit: str | None = None,
+    site: Site | None = None,
+    method: str | None = None,
+    require_gyro: bool = False,
+) -> FileCalibration:
+    """Calibrate one recording (see the module docstring).
+
+    Parameters
+    ----------
+    file, fmt, gyro_file, sections, time_unit
+        The recording and how to read it (:func:`strapcal.ingest.recording.read_recording`).
+    rate_file, rate_protocol
+        A separate rate-table recording for the gyro triad, and its protocol.
+    sensor_model
+        Nominal conversion and rails of raw readings; ``None`` with ``raw_units``.
+    raw_units
+        ``{"acc", "gyr"}`` raw units when there is no sensor model (``counts``: the conversion
+        comes from the data).
+    require_gyro
+        A recording that cannot calibrate the gyro is an error, not an accelerometer-only result.
+
+    Raises
+    ------
+    ConfigError, InputError, FitError
+        One line each; nothing is returned for a failed or non-converged fit.
+    """
+    from strapcal.ingest.recording import read_recording
+
+    site = site or Site()
+    if method is not None and method not in TRIAD_METHODS + ROTATION_METHODS:
+        raise ConfigError(f"--method {method!r}: use {', '.join(TRIAD_METHODS + ROTATION_METHODS)}")
+    if sample_rate_hz is not None and not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise ConfigError(f"--sample-rate must be a positive number of Hz, got {sample_rate_hz}")
+    if sensor_model is not None and raw_units is not None:
+        raise ConfigError("give either --sensor-model or --raw-units, not both")
+    if sensor_model is not None:
+        units = {"acc": sensor_model.acc.raw_unit, "gyr": sensor_model.gyr.raw_unit}
+    else:
+        units = dict(raw_units or {"acc": "m/s^2", "gyr": "deg/s"})
+    proto = protocol_of(protocol)
+
+    def read(path: Path, second: Path | None) -> tuple[pl.DataFrame, float]:
+        got = read_recording(
+            path,
+            fmt=fmt if path == file else None,
+            gyro_file=second,
+            sections=sections if path == file else None,
+            time_unit=time_unit,
+            sample_rate_hz=sample_rate_hz,
+            acc_unit=units["acc"],
+            gyr_unit=units["gyr"],
+        )
+        return got.samples, float(got.sample_rate_hz)
+
+    samples, rate = read(file, gyro_file)
+    seg = _detect(
+        samples, protocol=proto, rate=rate, model=sensor_model, units=units, source=str(file)
+    )
+    rate_seg = None
+    if rate_file is not None:
+        r_samples, r_rate = read(rate_file, None)
+        rate_seg = _detect(
+            r_samples,
+            protocol=protocol_of(rate_protocol),
+            rate=r_rate,
+            model=sensor_model,
+            units=units,
+            source=str(rate_file),
+        )
+    acc_conv, gyr_conv = session_conversions(
+        model=sensor_model, acc_raw_unit=units["acc"], gyr_raw_unit=units["gyr"]
+    )
+    try:
+        cal = calibrate_session(
+            samples,
+            seg,
+            proto,
+            site=site,
+            acc_conversion=acc_conv,
+            gyr_conversion=gyr_conv,
+            sample_rate_hz=rate,
+            method=method,
+            model=sensor_model,
+            acc_raw_unit=units["acc"],
+            rate_segments=rate_seg,
+            what=str(file),
+        )
+    except FitError as exc:
+        raise FitError(_explain(exc, seg, file)) from None
+    if require_gyro and cal.gyro_reason is not None:
+        raise FitError(f"{file}: gyro not calibrated: {cal.gyro_reason} (--require gyr)")
+    all_seg = seg if rate_seg is None else pl.concat([seg, rate_seg], how="vertical_relaxed")
+    return FileCalibration(calibration=cal, segments=all_seg, sample_rate_hz=rate, protocol=proto)
+
+
+def _explain(exc: FitError, seg: pl.DataFrame, file: Path) -> str:
+    """The fit's error, with why no segment was usable where that is the cause."""
+    text = str(exc)
+    if "no accepted static segment" not in text:
+        return text
+    rows = seg.filter(pl.col("kind") == "static")
+    if rows.height and rows["rejected"].drop_nulls().len() == rows.height:
+        reasons = sorted(set(rows["rejected"].to_list()))
+        if reasons == ["saturated"]:
+            return (
+                f"{file}: every static segment is saturated (readings at the sensor's declared "
+                "rails); record within range or check the sensor model's rails"
+            )
+        return (
+            f"{file}: no accepted static segment (all {rows.height} rejected: {', '.join(reasons)})"
+        )
+    return (
+        f"{file}: no static segment detected; check the protocol and that the unit was held still"
+    )
+
+
+def conversion_summary(conv: Conversion) -> str:
+    """One line for the terminal."""
+    return conv.describe()

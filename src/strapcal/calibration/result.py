@@ -1,0 +1,192 @@
+"""One result type for every triad method.
+
+:class:`SensorResult` is what the iterated and one-step triad fits (Eq. 14/15), the Ferraris
+closed form and the hand-held joint fit hand to the layers above them (stages, the one-shot
+command, calibration files, reports): the coefficients with standard errors and units, which of
+them the recording determines, the covariance of the estimated ones, a residual summary, the
+convergence state, notes, and the per-axis :class:`~strapcal.calibration.conversion.Conversion`
+the parameters are perturbations of.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import polars as pl
+from numpy.typing import NDArray
+
+from strapcal.calibration.conversion import Conversion, Sensor
+from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM
+from strapcal.schemas import COEFFICIENTS
+
+__all__ = ["COVARIANCE", "Residuals", "SensorResult", "finite_or_none"]
+
+Array = NDArray[np.float64]
+
+#: Covariance of the estimated parameters of a fit, long format (one row per matrix entry): what
+#: a downstream fit needs beyond the standard errors of COEFFICIENTS (the gyro triad's gravity
+#: reference, for one).
+COVARIANCE: dict[str, pl.DataType] = {
+    "unit": pl.String(),
+    "session": pl.String(),
+    "sensor": pl.String(),
+    "method": pl.String(),
+    "row": pl.String(),
+    "col": pl.String(),
+    "value": pl.Float64(),
+}
+
+
+def finite_or_none(x: Any) -> float | None:
+    """``float(x)`` when finite, else ``None`` (JSON and Parquet nulls)."""
+    if x is None:
+        return None
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """Residual summary of one fit.
+
+    ``kind`` says what the residual is: ``norm`` (|calibrated| - reference, m/s^2 or deg/s),
+    ``vector``, ``gravity_direction_deg`` (hand-held: angle between the integrated and observed
+    gravity direction) or ``rotation_angle_deg`` (Ferraris: integrated turn against the known one).
+    ``rank``/``condition_number`` are of the whitened Jacobian (or the closed-form matrix).
+    ``converged`` is ``None`` for a closed form or a single linearised step (not minimisers).
+    """
+
+    kind: str
+    rms_before: float | None
+    rms_after: float | None
+    chi2_reduced: float | None
+    rank: int
+    condition_number: float | None
+    n_iter: int
+    converged: bool | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "rms_before": finite_or_none(self.rms_before),
+            "rms_after": finite_or_none(self.rms_after),
+            "chi2_reduced": finite_or_none(self.chi2_reduced),
+            "rank": int(self.rank),
+            "condition_number": finite_or_none(self.condition_number),
+            "n_iter": int(self.n_iter),
+            "converged": self.converged,
+        }
+
+
+@dataclass(frozen=True)
+class SensorResult:
+    """One triad's calibration by one method (see the module docstring).
+
+    Attributes
+    ----------
+    sensor, method
+        ``acc``/``gyr``; ``triad_lm``, ``paper_one_step``, ``ferraris``, ``handheld``, ...
+    params, se, observable
+        Keyed by :data:`strapcal.models.ACC_PARAMS` / ``GYR_PARAMS``; value and se ``None`` where
+        the recording cannot determine the parameter.
+    vector
+        The full Eq. (14)/(15) parameter vector that corrects data (nominal 0 where undetermined).
+    cov, cov_names
+        Covariance of the estimated parameters and their names (empty when not available).
+    conversion
+        The per-axis conversion the parameters perturb.
+    """
+
+    sensor: Sensor
+    method: str
+    params: dict[str, float | None]
+    se: dict[str, float | None]
+    observable: dict[str, bool]
+    vector: Array
+    residuals: Residuals
+    conversion: Conversion
+    cov: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    cov_names: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
+    temp_c: float | None = None
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return ACC_PARAMS if self.sensor == "acc" else GYR_PARAMS
+
+    @property
+    def units(self) -> dict[str, str]:
+        return ACC_UOM if self.sensor == "acc" else GYR_UOM
+
+    @property
+    def determined(self) -> bool:
+        """Whether any parameter was determined (a gyro the recording cannot fix has none)."""
+        return any(self.observable.values())
+
+    def to_coefficients(self, *, unit: str, session: str) -> pl.DataFrame:
+        """COEFFICIENTS rows, one per parameter."""
+        names = self.names
+        n = len(names)
+        return pl.DataFrame(
+            {
+                "unit": [unit] * n,
+                "session": [session] * n,
+                "sensor": [self.sensor] * n,
+                "method": [self.method] * n,
+                "parameter": list(names),
+                "value": [finite_or_none(self.params[p]) for p in names],
+                "se": [finite_or_none(self.se[p]) for p in names],
+                "uom": [self.units[p] for p in names],
+                "observable": [bool(self.observable[p]) for p in names],
+                "temp_c": [self.temp_c] * n,
+            },
+            schema=COEFFICIENTS,
+        )
+
+    def covariance_rows(self, *, unit: str, session: str) -> pl.DataFrame:
+        """:data:`COVARIANCE` rows of ``cov`` (none when the fit has no covariance)."""
+        names = self.cov_names
+        k = len(names)
+        return pl.DataFrame(
+            {
+                "unit": [unit] * (k * k),
+                "session": [session] * (k * k),
+                "sensor": [self.sensor] * (k * k),
+                "method": [self.method] * (k * k),
+                "row": [r for r in names for _ in names],
+                "col": [c for _ in names for c in names],
+                "value": np.asarray(self.cov, dtype=np.float64).reshape(-1).tolist(),
+            },
+            schema=COVARIANCE,
+        )
+
+    def coefficient_dicts(self) -> list[dict[str, Any]]:
+        """The coefficients as plain JSON rows."""
+        return [
+            {
+                "sensor": self.sensor,
+                "method": self.method,
+                "parameter": p,
+                "value": finite_or_none(self.params[p]),
+                "se": finite_or_none(self.se[p]),
+                "unit": self.units[p],
+                "observable": bool(self.observable[p]),
+            }
+            for p in self.names
+        ]
+
+    def summary(self) -> dict[str, Any]:
+        """Residuals, notes and the conversion as plain JSON."""
+        return {
+            **self.residuals.to_dict(),
+            "notes": list(self.notes),
+            "conversion": {
+                "offset": list(self.conversion.offset),
+                "scale": list(self.conversion.scale),
+                "raw_unit": self.conversion.raw_unit,
+                "source": self.conversion.source,
+            },
+        }
