@@ -151,6 +151,27 @@ def data_acc_conversion(raw_means: Array, *, raw_unit: str, site: Site) -> Conve
     )
 
 
+def _data_acc(static: pl.DataFrame, *, raw_unit: str, site: Site, what: str) -> Conversion:
+    raw, _ = segment_means(static, "acc")
+    try:
+        return data_acc_conversion(raw, raw_unit=raw_unit, site=site)
+    except FitError as exc:
+        raise FitError(f"{what}: {exc}") from None
+
+
+def data_gyr_rest(samples: pl.DataFrame, static: pl.DataFrame, *, raw_unit: str) -> Conversion:
+    """A gyro conversion with the rest level of the static poses as offset and a provisional
+    scale of one raw unit per deg/s (the scale itself comes from the rotations)."""
+    xg = samples.select(list(GYR)).to_numpy().astype(np.float64)
+    idx = np.concatenate(
+        [np.arange(a, b) for a, b in static.select(["i_start", "i_end"]).iter_rows()]
+    )
+    rest = np.median(xg[idx], axis=0)
+    return Conversion.of(
+        "gyr", offset=rest, scale=1.0, raw_unit=raw_unit, source="data: rest level of the poses"
+    )
+
+
 # --------------------------------------------------------------------------- segment means
 
 
@@ -256,20 +277,25 @@ class TriadOutcome:
 def acc_triad(
     seg: pl.DataFrame,
     *,
-    conversion: Conversion,
+    conversion: Conversion | None,
     site: Site,
     methods: Sequence[str] = TRIAD_METHODS,
+    raw_unit: str = "counts",
     what: str = "acc triad",
 ) -> list[TriadOutcome]:
     """Eq. (14) fits of the usable static segments ``seg`` (one per method).
 
-    Commanded gravity directions (``cmd_g*``) are used where every pose has one.
+    Commanded gravity directions (``cmd_g*``) are used where every pose has one. Without a
+    ``conversion`` (raw counts of an unknown sensor) it comes from the poses themselves
+    (:func:`data_acc_conversion`).
     """
     from strapcal.fit.triad import fit_acc_triad
 
     static = usable_segments(seg, "static")
     if static.height == 0:
         raise FitError(f"{what}: no accepted static segment")
+    if conversion is None:
+        conversion = _data_acc(static, raw_unit=raw_unit, site=site, what=what)
     means = converted_means(static, conversion)
     g_dir = static.select(["cmd_gx", "cmd_gy", "cmd_gz"]).to_numpy().astype(np.float64)
     g_dir_arg = g_dir if np.all(np.isfinite(g_dir)) else None
@@ -480,11 +506,13 @@ def handheld(
     samples: pl.DataFrame,
     segments: pl.DataFrame,
     *,
-    acc_conversion: Conversion,
-    gyr_conversion: Conversion,
+    acc_conversion: Conversion | None,
+    gyr_conversion: Conversion | None,
     site: Site,
     gyr_rails: tuple[float, float] | None = None,
     fix_nonlinearity: bool = True,
+    require_gyro: bool = True,
+    raw_units: tuple[str, str] = ("counts", "counts"),
     what: str = "handheld",
 ) -> tuple[SensorResult, SensorResult]:
     """Both triads from static poses in unknown orientations and the free rotations between
@@ -492,33 +520,106 @@ def handheld(
 
     ``gyr_rails`` are the gyro's declared output rails (raw units): a motion with a sample on
     them cannot be integrated and is dropped. Undeclared rails are never guessed.
-    """
-    from strapcal.fit.handheld import fit_handheld
-    from strapcal.models import GYR_UOM
 
+    A ``None`` conversion (raw counts of an unknown sensor) comes from the data: the
+    accelerometer's from the ellipsoid through the poses (:func:`data_acc_conversion`); the
+    gyro's offset from its rest level and its per-axis scale from a first joint fit whose gyro
+    unit is unknown (the scale search of :func:`~strapcal.fit.handheld.fit_handheld`), after which
+    the fit is made again relative to that conversion, so the stated parameters and standard
+    errors are perturbations of it as with a declared one.
+
+    With ``require_gyro=False`` a gyro the rotations cannot determine leaves the accelerometer
+    result standing; the gyro result then has no determined parameter and its reason in
+    ``notes`` (first line).
+    """
     static = usable_segments(segments, "static")
     if static.height == 0:
         raise FitError(f"{what}: no accepted static segment")
+    if acc_conversion is None:
+        acc_conversion = _data_acc(static, raw_unit=raw_units[0], site=site, what=what)
     xa, xg = _raw(samples, "acc"), _raw(samples, "gyr")
     sat = None
     if gyr_rails is not None and np.all(np.isfinite(gyr_rails)):
         lo, hi = gyr_rails
         sat = np.any((xg <= lo) | (xg >= hi), axis=1)
-    try:
-        fit = fit_handheld(
-            t=samples["t"].to_numpy().astype(np.float64),
-            f_o=acc_conversion.to_physical(xa),  # Eq. (10)
-            w_o=gyr_conversion.to_physical(xg),  # Eq. (17)
-            static=static.select(["i_start", "i_end"]).to_numpy().astype(np.int64),
-            g_local=site.gravity,
-            saturated=sat,
-            acc_fixed={f"S_nl_{a}": 0.0 for a in AXES} if fix_nonlinearity else None,
-        )
-    except FitError as exc:
-        raise FitError(f"{what}: {exc}") from None
+    run = _HandheldRun(
+        t=samples["t"].to_numpy().astype(np.float64),
+        f_o=acc_conversion.to_physical(xa),  # Eq. (10)
+        xg=xg,
+        static=static.select(["i_start", "i_end"]).to_numpy().astype(np.int64),
+        site=site,
+        saturated=sat,
+        fix_nonlinearity=fix_nonlinearity,
+        require_gyro=require_gyro,
+        what=what,
+    )
+    if gyr_conversion is None:
+        rest = data_gyr_rest(samples, static, raw_unit=raw_units[1])
+        first = run(rest, unit_known=False)
+        if first.gyr_reason is not None:
+            gyr_conversion = rest
+            fit = first
+        else:
+            scale = np.array([1.0 + float(first.gyr_vector[9 + j]) for j in range(3)])
+            gyr_conversion = Conversion.of(
+                "gyr",
+                offset=rest.offset,
+                scale=scale,
+                raw_unit=raw_units[1],
+                source=f"data: rest level and scale from {first.n_motions} rotations",
+            )
+            fit = run(gyr_conversion, unit_known=True)
+    else:
+        fit = run(gyr_conversion, unit_known=True)
+    return _handheld_results(fit, static, acc_conversion, gyr_conversion, what)
+
+
+@dataclass(frozen=True)
+class _HandheldRun:
+    """One call of :func:`strapcal.fit.handheld.fit_handheld` for a given gyro conversion."""
+
+    t: Array
+    f_o: Array
+    xg: Array
+    static: NDArray[np.int64]
+    site: Site
+    saturated: NDArray[np.bool_] | None
+    fix_nonlinearity: bool
+    require_gyro: bool
+    what: str
+
+    def __call__(self, conv: Conversion, *, unit_known: bool) -> Any:
+        from strapcal.fit.handheld import fit_handheld
+
+        try:
+            return fit_handheld(
+                t=self.t,
+                f_o=self.f_o,
+                w_o=conv.to_physical(self.xg),  # Eq. (17)
+                static=self.static,
+                g_local=self.site.gravity,
+                saturated=self.saturated,
+                acc_fixed={f"S_nl_{a}": 0.0 for a in AXES} if self.fix_nonlinearity else None,
+                w_unit_per_dps=1.0 if unit_known else None,
+                require_gyro=self.require_gyro,
+            )
+        except FitError as exc:
+            raise FitError(f"{self.what}: {exc}") from None
+
+
+def _handheld_results(
+    fit: Any,
+    static: pl.DataFrame,
+    acc_conversion: Conversion,
+    gyr_conversion: Conversion,
+    what: str,
+) -> tuple[SensorResult, SensorResult]:
+    from strapcal.models import GYR_UOM
+
     temp = mean_temp(static)
     acc = from_triad(fit.acc, acc_conversion, temp_c=temp, method="handheld")
     dropped = tuple(f"motion after pose {k} dropped: {why}" for k, why in fit.dropped)
+    reason = (fit.gyr_reason,) if fit.gyr_reason is not None else ()
     gyr = SensorResult(
         sensor="gyr",
         method="handheld",
@@ -538,6 +639,7 @@ def handheld(
         ),
         conversion=gyr_conversion,
         notes=(
+            *reason,
             f"{fit.n_motions} motions between {fit.n_poses} poses; residual: angle between "
             "the integrated and the observed gravity direction, deg",
             *fit.notes,
@@ -546,7 +648,8 @@ def handheld(
         temp_c=temp,
     )
     assert set(GYR_UOM) == set(gyr.params)
-    _require_converged(gyr, what)
+    if fit.gyr_reason is None:
+        _require_converged(gyr, what)
     return acc, gyr
 
 
@@ -594,14 +697,18 @@ def calibrate_session(
     method: str | None = None,
     model: SensorModel | None = None,
     acc_raw_unit: str = "counts",
+    gyr_raw_unit: str = "counts",
     rate_segments: pl.DataFrame | None = None,
+    require_gyro: bool = True,
     what: str = "",
 ) -> SessionCalibration:
     """Calibrate one recording (see the module docstring).
 
     ``method`` defaults to the protocol's rotation method (``ferraris``/``handheld``) or
     ``triad_lm``. ``rate_segments`` are rate plateaus of a separate rate-table recording (already
-    detected) for the gyro triad. ``None`` conversions come from the data.
+    detected) for the gyro triad. ``None`` conversions come from the data (the gyro's only with
+    the hand-held method). With ``require_gyro=False`` a hand-held recording whose rotations
+    cannot determine the gyro still gives the accelerometer, with ``gyro_reason`` set.
     """
     label = what or "calibrate"
     inferred = rotation_method(protocol)
@@ -617,22 +724,41 @@ def calibrate_session(
             f"{label}: --method {method} calibrates the gyro from the rotations; drop the "
             "rate-table recording (or use --method triad_lm)"
         )
-    if acc_conversion is None:
-        raw, _ = segment_means(usable_segments(segments, "static"), "acc")
-        try:
-            acc_conversion = data_acc_conversion(raw, raw_unit=acc_raw_unit, site=site)
-        except FitError as exc:
-            raise FitError(f"{label}: {exc}") from None
-    if gyr_conversion is None:
-        raise FitError(
-            f"{label}: the gyro raw unit has no declared conversion; declare a sensor model "
-            "(--sensor-model) or the gyro's SI unit"
-        )
-    convs = {"acc": acc_conversion, "gyr": gyr_conversion}
+    convs: dict[str, Conversion] = {}
     results: dict[tuple[str, str], SensorResult] = {}
     rails = None
     if model is not None:
         rails = (float(np.min(model.gyr.rail_low)), float(np.max(model.gyr.rail_high)))
+    if method == "handheld":
+        a, g = handheld(
+            samples,
+            segments,
+            acc_conversion=acc_conversion,
+            gyr_conversion=gyr_conversion,
+            site=site,
+            gyr_rails=rails,
+            require_gyro=require_gyro,
+            raw_units=(acc_raw_unit, gyr_raw_unit),
+            what=label,
+        )
+        reason = None if g.determined else (g.notes[0] if g.notes else "not determinable")
+        results = {("acc", "handheld"): a}
+        if reason is None:
+            results[("gyr", "handheld")] = g
+        convs = {"acc": a.conversion, "gyr": g.conversion}
+        return SessionCalibration(
+            results=results, method=method, conversions=convs, gyro_reason=reason
+        )
+    if acc_conversion is None:
+        acc_conversion = _data_acc(
+            usable_segments(segments, "static"), raw_unit=acc_raw_unit, site=site, what=label
+        )
+    if gyr_conversion is None:
+        raise FitError(
+            f"{label}: gyro raw unit {gyr_raw_unit!r} has no declared conversion; only the "
+            "hand-held method derives it from the data: declare a sensor model (--sensor-model)"
+        )
+    convs = {"acc": acc_conversion, "gyr": gyr_conversion}
     if method == "ferraris":
         a, g = ferraris(
             samples,
@@ -645,18 +771,6 @@ def calibrate_session(
             what=label,
         )
         results = {("acc", "ferraris"): a, ("gyr", "ferraris"): g}
-        return SessionCalibration(results=results, method=method, conversions=convs)
-    if method == "handheld":
-        a, g = handheld(
-            samples,
-            segments,
-            acc_conversion=acc_conversion,
-            gyr_conversion=gyr_conversion,
-            site=site,
-            gyr_rails=rails,
-            what=label,
-        )
-        results = {("acc", "handheld"): a, ("gyr", "handheld"): g}
         return SessionCalibration(results=results, method=method, conversions=convs)
     accs = acc_triad(segments, conversion=acc_conversion, site=site, what=label)
     for o in accs:

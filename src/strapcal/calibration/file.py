@@ -251,7 +251,9 @@ def calibrate_file(
             method=method,
             model=sensor_model,
             acc_raw_unit=units["acc"],
+            gyr_raw_unit=units["gyr"],
             rate_segments=rate_seg,
+            require_gyro=require_gyro,
             what=str(file),
         )
     except FitError as exc:

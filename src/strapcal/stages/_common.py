@@ -84,17 +84,24 @@ def session_model(session_row: dict[str, Any]) -> SensorModel | None:
 
 
 def session_conversion_of(
-    sensor: Literal["acc", "gyr"], session_row: dict[str, Any], axis: pl.DataFrame | None
-) -> Conversion:
+    sensor: Literal["acc", "gyr"],
+    session_row: dict[str, Any],
+    axis: pl.DataFrame | None,
+    *,
+    from_data: bool = False,
+) -> Conversion | None:
     """The conversion a fit of ``session_row`` perturbs
     (:func:`strapcal.calibration.core.session_conversions`: the session's own ``axis_linear``
     rows of ``axis``, else those of the first axis session, else the sensor model's nominal one,
     else the SI unit's).
 
+    ``None`` with ``from_data`` when the session declares none (raw counts of an unknown
+    sensor: the fit derives it from the data).
+
     Raises
     ------
     FitError
-        When the session declares none (raw counts of an unknown sensor need the data).
+        When the session declares none and ``from_data`` is false.
     """
     model = session_model(session_row)
     units = {
@@ -110,7 +117,7 @@ def session_conversion_of(
         axis=axis,
     )
     conv = acc if sensor == "acc" else gyr
-    if conv is None:
+    if conv is None and not from_data:
         unit = units[sensor]
         raise FitError(
             f"session {session_row['session']!r}: {sensor} raw unit {unit!r} has no declared "
@@ -124,6 +131,7 @@ def session_conversion(
 ) -> tuple[np.ndarray, np.ndarray, str]:
     """``(offset, scale, source)`` of :func:`session_conversion_of`."""
     conv = session_conversion_of(sensor, session_row, axis)
+    assert conv is not None
     return conv.offset_array, conv.scale_array, conv.source
 
 
@@ -135,7 +143,9 @@ def converted_means(
     axis: pl.DataFrame | None,
 ) -> ConvertedMeans:
     """The segment means of ``sensor`` converted with :func:`session_conversion_of`."""
-    return core_converted_means(seg, session_conversion_of(sensor, session_row, axis))
+    conv = session_conversion_of(sensor, session_row, axis)
+    assert conv is not None
+    return core_converted_means(seg, conv)
 
 
 def session_means(

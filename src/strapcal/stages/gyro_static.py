@@ -123,14 +123,14 @@ class HandheldParams:
 
 
 def _session(
-    ctx: StageContext, row: dict[str, Any]
-) -> tuple[pl.DataFrame, pl.DataFrame, Conversion, Conversion]:
+    ctx: StageContext, row: dict[str, Any], *, from_data: bool
+) -> tuple[pl.DataFrame, pl.DataFrame, Conversion | None, Conversion | None]:
     """The session's samples in time order (segment indices refer to them), its segments and
-    its conversions."""
+    its conversions (``None`` with ``from_data`` where the session declares none)."""
     samples = ctx.table("samples").filter(pl.col("session") == row["session"]).sort("t")
     segments = ctx.table("segments").filter(pl.col("session") == row["session"])
-    acc = session_conversion_of("acc", row, None)
-    gyr = session_conversion_of("gyr", row, None)
+    acc = session_conversion_of("acc", row, None, from_data=from_data)
+    gyr = session_conversion_of("gyr", row, None, from_data=from_data)
     return samples, segments, acc, gyr
 
 
@@ -152,7 +152,8 @@ def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFram
     out: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         proto = parse(str(row["protocol_yaml"]), source=f"sessions[{row['session']}].protocol_yaml")
-        samples, segments, acc_c, gyr_c = _session(ctx, row)
+        samples, segments, acc_c, gyr_c = _session(ctx, row, from_data=False)
+        assert acc_c is not None and gyr_c is not None
         acc, gyr = core.ferraris(
             samples,
             segments,
@@ -179,7 +180,7 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
     """Hand-held calibration (static poses + free rotations) of each selected session."""
     out: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
-        samples, segments, acc_c, gyr_c = _session(ctx, row)
+        samples, segments, acc_c, gyr_c = _session(ctx, row, from_data=True)
         model = session_model(row)
         rails = None
         if model is not None:
@@ -192,6 +193,7 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
             site=params.site(),
             gyr_rails=rails,
             fix_nonlinearity=params.fix_nonlinearity,
+            raw_units=(str(row["acc_raw_unit"]), str(row["gyr_raw_unit"])),
             what=f"fit.handheld: session {row['session']!r}",
         )
         out.append(_coefficients(ctx.unit or row["unit"], row["session"], acc, gyr))

@@ -240,6 +240,11 @@ def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFra
     return {**_finish(coeffs, resid), "covariance": concat_or_empty(covs, COVARIANCE)}
 
 
+def _declared(conv: Conversion | None) -> Conversion:
+    assert conv is not None  # session_conversion_of raises unless from_data
+    return conv
+
+
 def _acc_reference(
     acc: pl.DataFrame | None,
     unit: str,
@@ -328,10 +333,11 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
         seg = segments.filter(pl.col("session") == row["session"])
         what = f"fit.gyr_triad: session {row['session']!r}"
         conv = session_conversion_of("gyr", row, axis_t)
+        assert conv is not None
         rate = usable_segments(seg, "rate")
         acc = _acc_reference(
             acc_t, unit, row["session"], core.mean_temp(rate),
-            conversion=session_conversion_of("acc", row, axis_t), covariance=acc_cov,
+            conversion=_declared(session_conversion_of("acc", row, axis_t)), covariance=acc_cov,
         )  # fmt: skip
         for o in core.gyr_triad(
             seg, conversion=conv, acc=acc, methods=params.methods, residual=params.residual,
