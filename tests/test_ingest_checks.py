@@ -12,7 +12,9 @@ import pytest
 from strapcal.errors import InputError
 from strapcal.ingest import parse_table, read_csv, read_parquet
 from strapcal.ingest.checks import check_rotation_rate, rest_acc_norm
+from strapcal.ingest.readers import model_options
 from strapcal.models import G0
+from strapcal.sensors import get_sensor_model
 from test_ingest_readers import known_frame
 
 
@@ -165,19 +167,23 @@ def test_truncated_parquet(tmp_path: Path) -> None:
     assert msg.startswith(f"{path}: not a readable Parquet (truncated or corrupt?) file")
 
 
-def test_rails_warning(tmp_path: Path) -> None:
+def test_rails_warning_only_against_declared_rails(tmp_path: Path) -> None:
     frame = known_frame(acc_scale=16384.0)
     acc_x = frame["acc_x"].to_numpy().round()
     acc_x[100:112] = 32767.0
     frame = frame.with_columns(pl.Series("acc_x", acc_x))
     path = _csv(frame, tmp_path)
-    res = read_csv(
-        path,
-        sample_rate_hz=100.0,
-        acc_unit="counts",
-        gyr_unit="counts",
-        unit_check=((0.0, 0.0, 0.0), 16384.0),
-    )
+    opts = model_options(get_sensor_model("mpu6050"))
+    assert opts == {"rails": {"acc": (-32768.0, 32767.0), "gyr": (-32768.0, 32767.0)},
+                    "unit_check": ((0.0, 0.0, 0.0), 16384.0)}  # fmt: skip
+    res = read_csv(path, sample_rate_hz=100.0, acc_unit="counts", gyr_unit="counts", **opts)
+    assert res.warnings == (f"{path}: samples at the rails (saturated) per channel: acc_x: 12",)
+    # counts with no model declared: no rails are guessed, so nothing is "saturated"
+    res = read_csv(path, sample_rate_hz=100.0, acc_unit="counts", gyr_unit="counts")
+    assert res.warnings == ()
+    # a declared converter width gives the rails of the counts groups
+    opts = model_options(None, raw_units={"acc": "counts", "gyr": "counts"}, bits=16, signed=True)
+    res = read_csv(path, sample_rate_hz=100.0, acc_unit="counts", gyr_unit="counts", **opts)
     assert res.warnings == (f"{path}: samples at the rails (saturated) per channel: acc_x: 12",)
 
 

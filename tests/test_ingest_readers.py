@@ -161,8 +161,25 @@ def test_imu_tk_gyro_interpolated_to_accelerometer_times() -> None:
         rows = np.column_stack([t, v])
         return "\n".join(" ".join(repr(float(x)) for x in r) for r in rows).encode()
 
+    # different clocks are refused unless the resampling is asked for
+    with pytest.raises(InputError) as err:
+        parse_imu_tk(
+            text(ta, acc),
+            text(tg, gyr),
+            acc_source="a.txt",
+            gyr_source="g.txt",
+            sample_rate_hz=rate,
+        )
+    msg = str(err.value)
+    assert msg.startswith("a.txt and g.txt: the accelerometer and gyro timestamps differ")
+    assert "1000 vs 995 samples" in msg and "--interpolate-gyro" in msg and "\n" not in msg
     res = parse_imu_tk(
-        text(ta, acc), text(tg, gyr), acc_source="a.txt", gyr_source="g.txt", sample_rate_hz=rate
+        text(ta, acc),
+        text(tg, gyr),
+        acc_source="a.txt",
+        gyr_source="g.txt",
+        sample_rate_hz=rate,
+        interpolate_gyro=True,
     )
     kept = ta[(ta >= tg[0]) & (ta <= tg[-1])]
     assert res.samples.height == kept.size == ta.size - 6

@@ -24,7 +24,7 @@ A YAML mapping with the keys of :meth:`SessionMeta.to_dict`::
     unit: imu-007                  # must equal the unit folder name
     session: ferraris-01           # must equal the session folder name
     date: "2026-12-12"             # ISO 8601 date or datetime of the recording
-    sensor_model: si               # a strapcal.sensors.SENSOR_MODELS name, or a free name
+    sensor_model: si               # shipped model, sensor-model file, "none", or a free label
     raw_units: {acc: m/s^2, gyr: deg/s, temp: degC}
     sample_rate_hz: 102.4          # nominal rate; the ingest checks it against the timestamps
     protocol: ferraris             # a shipped or project protocol name (protocol.yaml wins), or "none"
@@ -34,7 +34,22 @@ A YAML mapping with the keys of :meth:`SessionMeta.to_dict`::
     content_hashes: {samples.parquet: <sha256>}   # optional: verified on ingest
 
 ``raw_units`` needs ``acc`` and ``gyr`` (``temp`` defaults to ``degC``). For a shipped sensor model the
-declared units must be the model's own; a free sensor name must declare both.
+declared units must be the model's own; any other value must declare both.
+
+``sensor_model`` is one of
+
+- a shipped model name (:data:`strapcal.sensors.SENSOR_MODELS`);
+- the relative path of a sensor-model file (ending in ``.yaml``/``.yml``, see
+  :mod:`strapcal.sensors`), looked up in the session folder first, then in the project folder
+  (``strapcal import --sensor-model FILE`` copies the file into the session folder as
+  ``sensor_model.yaml``, so an imported dataset is self-contained); no ``..`` and no absolute
+  paths;
+- ``none`` (:data:`NO_SENSOR_MODEL`): no nominal model; the conversion is exact from an SI unit,
+  else derived from the data (what ``strapcal import`` records for counts with no model given);
+- any other name: a free label of a sensor with no nominal model (as ``none``).
+
+A file model's units must equal the declared ``raw_units``; that is checked where the file is
+read (:func:`strapcal.ingest.session.load_session`).
 """
 
 from __future__ import annotations
@@ -51,17 +66,20 @@ from typing import Any
 import yaml
 
 from strapcal.errors import ConfigError
+from strapcal.sensors import ACC_UNITS, GYR_UNITS, SENSOR_MODELS, SensorModel, is_model_file
 
 __all__ = [
     "ACC_UNITS",
     "GYR_UNITS",
     "ID_PATTERN",
     "NO_PROTOCOL",
+    "NO_SENSOR_MODEL",
     "SESSION_FILE",
     "SESSION_SCHEMA_VERSION",
     "SAMPLES_FILE",
     "SessionMeta",
     "TEMP_UNITS",
+    "check_model_path",
     "check_raw_units",
     "dump_session_yaml",
     "parse_session_yaml",
@@ -137,9 +155,10 @@ SAMPLES_FILE = "samples.parquet"
 #: ``protocol`` value of a recording that follows no calibration protocol (e.g. a flight log).
 NO_PROTOCOL = "none"
 
-#: Accepted raw units per channel group.
-ACC_UNITS = ("duty_cycle", "V", "counts", "m/s^2", "g")
-GYR_UNITS = ("V", "counts", "deg/s", "rad/s")
+#: ``sensor_model`` value of a session that declares no sensor model (conversion from the data).
+NO_SENSOR_MODEL = "none"
+
+# ACC_UNITS, GYR_UNITS: the accepted raw units per channel group (defined with the sensor models)
 TEMP_UNITS = ("degC",)
 _UNITS_BY_GROUP = {"acc": ACC_UNITS, "gyr": GYR_UNITS, "temp": TEMP_UNITS}
 
@@ -179,7 +198,11 @@ def _opt_float(doc: Mapping[str, Any], key: str, source: str) -> float | None:
 
 
 def check_raw_units(
-    raw_units: Mapping[str, str], *, sensor_model: str, source: str
+    raw_units: Mapping[str, str],
+    *,
+    sensor_model: str,
+    source: str,
+    model: SensorModel | None = None,
 ) -> dict[str, str]:
     """Validate a raw-unit declaration against the accepted units and the sensor model.
 
@@ -191,14 +214,14 @@ def check_raw_units(
         The session's sensor model; for a shipped model the units must be the model's own.
     source
         What is being checked, for the message (file name or command option).
+    model
+        The resolved model of a sensor-model file; its units must be the declared ones too.
 
     Returns
     -------
     dict
         The units with ``temp`` filled in.
     """
-    from strapcal.sensors import SENSOR_MODELS
-
     out = dict(raw_units)
     for group in out:
         if group not in _UNITS_BY_GROUP:
@@ -219,16 +242,28 @@ def check_raw_units(
                 f"{source}: raw_units.{group} {unit!r} is not a known unit{hint}; "
                 f"use one of {', '.join(allowed)}"
             )
-    model = SENSOR_MODELS.get(sensor_model)
+    model = model or SENSOR_MODELS.get(sensor_model)
     if model is not None:
         for group, conv in (("acc", model.acc), ("gyr", model.gyr)):
             if out[group] != conv.raw_unit:
                 raise ConfigError(
                     f"{source}: raw_units.{group} {out[group]!r} does not match sensor model "
-                    f"{sensor_model!r}, which gives {conv.raw_unit!r}; fix raw_units or use a "
-                    "free sensor_model name"
+                    f"{sensor_model!r}, which gives {conv.raw_unit!r}; fix raw_units or the "
+                    "sensor_model"
                 )
     return dict(sorted(out.items()))
+
+
+def check_model_path(spec: str, *, source: str) -> None:
+    """Refuse a sensor-model file path that would leave the project: absolute, or with ``..``."""
+    if not is_model_file(spec):
+        return
+    parts = spec.replace("\\", "/").split("/")
+    if spec.startswith(("/", "\\")) or ":" in parts[0] or ".." in parts:
+        raise ConfigError(
+            f"{source}: sensor-model file {spec!r} must be a relative path inside the session "
+            "or project folder (no '..', not absolute); copy the file there"
+        )
 
 
 def parse_session_yaml(
@@ -331,6 +366,7 @@ def parse_session_yaml(
     sensor_model = doc["sensor_model"]
     if not isinstance(sensor_model, str) or not sensor_model:
         raise _type_error(source, "sensor_model", "a non-empty string", sensor_model)
+    check_model_path(sensor_model, source=f"{source}: field 'sensor_model'")
     raw_units = doc["raw_units"]
     if not isinstance(raw_units, dict):
         raise _type_error(source, "raw_units", "a mapping like {acc: g, gyr: deg/s}", raw_units)

@@ -33,7 +33,7 @@ __all__ = [
     "empty_frame",
 ]
 
-CONTRACT_VERSION = 1
+CONTRACT_VERSION = 2  # 2: SESSIONS.sensor_model_yaml
 
 AXES = ("x", "y", "z")
 ACC = tuple(f"acc_{a}" for a in AXES)
@@ -51,12 +51,15 @@ SAMPLES: dict[str, pl.DataType] = {
 }
 
 #: One row per (unit, session): the session metadata that travels with the data.
-#: ``protocol_yaml`` holds the full protocol document, so stages never look protocols up on disk.
+#: ``protocol_yaml`` holds the full protocol document, so stages never look protocols up on disk;
+#: ``sensor_model_yaml`` likewise the sensor model's document (null when the session declares no
+#: model: conversion from the unit or the data; see :func:`strapcal.sensors.session_sensor_model`).
 SESSIONS: dict[str, pl.DataType] = {
     "unit": pl.String(),
     "session": pl.String(),
     "date": pl.String(),  # ISO 8601 date (or datetime) of the recording
-    "sensor_model": pl.String(),
+    "sensor_model": pl.String(),  # the model's name, "none", or a free label
+    "sensor_model_yaml": pl.String(),  # nullable: strapcal.sensors.dump_sensor_model document
     "acc_raw_unit": pl.String(),  # e.g. "duty_cycle", "V", "counts", "m/s^2", "g"
     "gyr_raw_unit": pl.String(),  # e.g. "V", "counts", "deg/s", "rad/s"
     "sample_rate_hz": pl.Float64(),

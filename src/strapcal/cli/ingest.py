@@ -29,6 +29,10 @@ written; the session folder appears whole or not at all.
 Examples:
 $ strapcal import rec.csv --format csv --unit imu-1 --session tilt-01 --protocol paper_tilt_sweep
 $ strapcal import log.ulg --format ulog --unit px4-1 --session bench
+$ strapcal import acc.txt --format imu_tk --gyro-file gyr.txt --sensor-model my_imu.yaml --unit u1 --session s1
+
+Data in counts with no --sensor-model are recorded as "sensor_model: none": the conversion then
+comes from the data, and no rails are assumed (give --bits with --signed/--unsigned for those).
 """
 
 
@@ -63,10 +67,14 @@ def _import(
     no_check_rate: bool,
     project: Path,
     force: bool,
+    bits: int | None = None,
+    signed: bool | None = None,
+    interpolate_gyro: bool = False,
 ) -> tuple[Path, Any, list[str]]:
     from strapcal import ingest
     from strapcal.datasets import (
         NO_PROTOCOL,
+        NO_SENSOR_MODEL,
         SAMPLES_FILE,
         SESSION_FILE,
         SessionMeta,
@@ -76,8 +84,12 @@ def _import(
         validate_id,
     )
     from strapcal.errors import ConfigError, InputError
-    from strapcal.ingest.session import PROTOCOL_FILE, load_session, resolve_protocol_yaml
-    from strapcal.sensors import SENSOR_MODELS
+    from strapcal.ingest.session import (
+        PROTOCOL_FILE,
+        SENSOR_MODEL_FILE,
+        load_session,
+        resolve_protocol_yaml,
+    )
 
     for value, what in ((unit, "unit id"), (session, "session id")):
         try:
@@ -93,6 +105,7 @@ def _import(
             ("--gyro-file", gyro_file, ("imu_tk",)),
             ("--sections", sections, ("imucal",)),
             ("--instance", instance, ("ulog",)),
+            ("--interpolate-gyro", interpolate_gyro or None, ("imu_tk",)),
             ("--allow-extra", allow_extra or None, ("csv", "parquet")),
         )
         if value is not None and fmt not in formats
@@ -127,19 +140,32 @@ def _import(
             raise InputError(f"{opt}{path}: is a directory; give the recording file inside it")
         if path is not None and not path.is_file():
             raise InputError(f"{opt}{path}: no such file; check the path")
-    model = SENSOR_MODELS.get(sensor_model or "")
+    model, model_file, model_spec = _sensor_model(sensor_model)
     acc_u = acc_unit or (model.acc.raw_unit if model else None)
     gyr_u = gyr_unit or (model.gyr.raw_unit if model else None)
+    if bits is None and signed is not None:
+        raise ConfigError("--signed/--unsigned go with --bits (the converter width)")
+    default_u = {
+        "csv": ("m/s^2", "deg/s"),
+        "parquet": ("m/s^2", "deg/s"),
+        "imu_tk": ("counts", "counts"),
+        "imucal": (None, None),
+        "ulog": ("m/s^2", "rad/s"),
+    }[fmt]
     opts: dict[str, Any] = {"check_rate": not no_check_rate}
-    if model is not None and fmt in ("csv", "parquet", "imu_tk"):
-        rails = {
-            g: (c.rail_low, c.rail_high)
-            for g, c in (("acc", model.acc), ("gyr", model.gyr))
-            if c.rail_low > float("-inf")
-        }
-        opts["rails"] = rails
-        if model.acc.raw_unit not in ("m/s^2", "g"):
-            opts["unit_check"] = ((model.acc.offset,) * 3, model.acc.scale)
+    if fmt != "ulog":
+        opts.update(
+            ingest.model_options(
+                model,
+                raw_units={"acc": acc_u or default_u[0] or "", "gyr": gyr_u or default_u[1] or ""},
+                bits=bits,
+                signed=signed,
+            )
+        )
+    elif bits is not None:
+        raise ConfigError(
+            "--bits does not apply to --format ulog (PX4 logs are in m/s^2 and rad/s)"
+        )
     if fmt in ("csv", "parquet"):
         reader = ingest.read_csv if fmt == "csv" else ingest.read_parquet
         result = reader(
@@ -164,7 +190,7 @@ def _import(
             sample_rate_hz=sample_rate,
             acc_unit=acc_u,
             gyr_unit=gyr_u,
-            check_rate=not no_check_rate,
+            **opts,
         )
     elif fmt == "imu_tk":
         if gyro_file is None:
@@ -176,17 +202,25 @@ def _import(
             sample_rate_hz=sample_rate,
             acc_unit=acc_u or "counts",
             gyr_unit=gyr_u or "counts",
+            interpolate_gyro=interpolate_gyro,
             **opts,
         )
     else:
         result = ingest.read_ulog(
             src, instance=instance, sample_rate_hz=sample_rate, check_rate=not no_check_rate
         )
-    if sensor_model is None:
-        units = (result.raw_units["acc"], result.raw_units["gyr"])
-        known = [n for n, m in SENSOR_MODELS.items() if (m.acc.raw_unit, m.gyr.raw_unit) == units]
-        sensor_model = result.sensor_model or (known[0] if len(known) == 1 else "custom")
-    raw_units = check_raw_units(result.raw_units, sensor_model=sensor_model, source="import")
+    # never guess a model from the units: the reader's own (SI files), the declared one, or none
+    if model_spec is None:
+        model_spec = result.sensor_model or NO_SENSOR_MODEL
+    raw_units = check_raw_units(
+        result.raw_units, sensor_model=model_spec, source="import", model=model
+    )
+    warnings = list(result.warnings)
+    if model is None and "counts" in (raw_units["acc"], raw_units["gyr"]):
+        warnings.append(
+            f"{src}: data in counts with no sensor model: the nominal conversion will come from "
+            "the data; give --sensor-model NAME|FILE for its offsets, scales and rails"
+        )
     protocol_file: bytes | None = None
     if protocol is None:
         protocol = "ferraris" if result.sections is not None else NO_PROTOCOL
@@ -209,11 +243,13 @@ def _import(
         files["sections.json"] = (json.dumps(result.sections.to_dicts(), indent=1) + "\n").encode()
     if protocol_file is not None:
         files[PROTOCOL_FILE] = protocol_file
+    if model_file is not None:
+        files[SENSOR_MODEL_FILE] = model_file
     meta = SessionMeta(
         unit=unit,
         session=session,
         date=date or _dt.datetime.now(_dt.UTC).date().isoformat(),
-        sensor_model=sensor_model,
+        sensor_model=model_spec,
         raw_units=raw_units,
         sample_rate_hz=result.sample_rate_hz,
         protocol=protocol,
@@ -232,7 +268,40 @@ def _import(
         check_rate=not no_check_rate,
     )
     _write_atomic(target, files, force=force)
-    return target, result, list(result.warnings)
+    return target, result, warnings
+
+
+def _sensor_model(spec: str | None) -> tuple[Any, bytes | None, str | None]:
+    """``--sensor-model``: ``(model, file bytes to copy into the session, session.yaml value)``.
+
+    A shipped name stays a name; a file is validated and copied into the session folder as
+    :data:`~strapcal.ingest.session.SENSOR_MODEL_FILE` (the dataset stays self-contained);
+    ``none`` declares no model. Anything else is refused with the close names.
+    """
+    from strapcal.errors import ConfigError
+    from strapcal.ingest.session import SENSOR_MODEL_FILE
+    from strapcal.sensors import (
+        NO_SENSOR_MODEL,
+        get_sensor_model,
+        is_model_file,
+        parse_sensor_model,
+    )
+
+    if spec is None:
+        return None, None, None
+    if spec == NO_SENSOR_MODEL:
+        return None, None, NO_SENSOR_MODEL
+    if is_model_file(spec):
+        path = Path(spec)
+        if not path.is_file():
+            what = "is a folder" if path.is_dir() else "no such file"
+            raise ConfigError(f"--sensor-model {spec}: {what}; give a sensor-model .yaml file")
+        data = path.read_bytes()
+        return parse_sensor_model(data, source=spec), data, SENSOR_MODEL_FILE
+    try:
+        return get_sensor_model(spec), None, spec
+    except ConfigError as exc:
+        raise ConfigError(f"--sensor-model: {exc}, or 'none'") from None
 
 
 def _check_project(project: Path, *, create: bool = False) -> None:
@@ -352,7 +421,8 @@ def register(app: typer.Typer) -> None:
         sensor_model: Annotated[
             str | None,
             typer.Option(
-                help="Shipped sensor model (e.g. adxl202_adxrs150, mpu6050) or a free name."
+                help="Sensor model: a shipped name (adxl202_adxrs150, mpu6050, consumer_u16, "
+                "si, si_rad), a sensor-model .yaml file (copied into the session), or none."
             ),
         ] = None,
         acc_unit: Annotated[
@@ -386,6 +456,21 @@ def register(app: typer.Typer) -> None:
         ] = None,
         allow_extra: Annotated[
             bool, typer.Option("--allow-extra", help="Ignore unmapped columns (csv/parquet).")
+        ] = False,
+        bits: Annotated[
+            int | None,
+            typer.Option(help="Converter width of data in counts, for the rails check."),
+        ] = None,
+        signed: Annotated[
+            bool | None,
+            typer.Option("--signed/--unsigned", help="With --bits: how the counts are coded."),
+        ] = None,
+        interpolate_gyro: Annotated[
+            bool,
+            typer.Option(
+                "--interpolate-gyro",
+                help="imu_tk only: resample the gyro onto the accelerometer timestamps.",
+            ),
         ] = False,
         no_check_rate: Annotated[
             bool,
@@ -424,6 +509,9 @@ def register(app: typer.Typer) -> None:
                 no_check_rate=no_check_rate,
                 project=project,
                 force=force,
+                bits=bits,
+                signed=signed,
+                interpolate_gyro=interpolate_gyro,
             )
         except StrapcalError as exc:
             fail(str(exc))

@@ -15,6 +15,7 @@ from strapcal.ingest.readers import (
     SECTIONS_SCHEMA,
     TIME_UNITS,
     IngestResult,
+    model_options,
     parse_imu_tk,
     parse_imucal,
     parse_mapping,
@@ -25,7 +26,11 @@ from strapcal.ingest.readers import (
     read_parquet,
     samples_from_frame,
 )
-from strapcal.ingest.session import load_session, resolve_protocol_yaml
+from strapcal.ingest.session import (
+    load_session,
+    resolve_protocol_yaml,
+    resolve_session_sensor_model,
+)
 from strapcal.ingest.ulog import parse_ulog, read_ulog
 
 __all__ = [
@@ -35,6 +40,7 @@ __all__ = [
     "TIME_UNITS",
     "IngestResult",
     "load_session",
+    "model_options",
     "parse_imu_tk",
     "parse_imucal",
     "parse_mapping",
@@ -46,5 +52,6 @@ __all__ = [
     "read_parquet",
     "read_ulog",
     "resolve_protocol_yaml",
+    "resolve_session_sensor_model",
     "samples_from_frame",
 ]

@@ -22,6 +22,7 @@ __all__ = [
     "RATE_TOLERANCE",
     "ROTATION_TOLERANCE",
     "check_columns",
+    "check_counts_vs_si",
     "check_finite",
     "check_rails",
     "check_rate",
@@ -283,6 +284,71 @@ def check_units(
         f"{source}: median |acc| at rest is {norm:.3g} ({ratio:.3g} g if the unit were {unit}): "
         f"{looks}; fix the declared acc unit (raw_units.acc / --acc-unit)"
     )
+
+
+#: Fraction of non-integer values above which "counts" are not counts.
+_NON_INTEGER = 0.5
+#: Fraction of integer values above which SI-declared data are taken for counts.
+_ALL_INTEGER = 0.99
+#: Median magnitudes beyond which integer SI-declared data cannot be physical: acc in its unit
+#: (m/s^2 or g: 100 g or more), gyro in deg/s.
+_SI_MAX = {"m/s^2": 100.0 * G0, "g": 100.0, "deg/s": 1000.0, "rad/s": 1000.0 * math.pi / 180.0}
+
+
+def _integer_fraction(x: np.ndarray) -> float:
+    return float(np.mean(x == np.round(x))) if x.size else 1.0
+
+
+def check_counts_vs_si(
+    acc: np.ndarray,
+    gyr: np.ndarray,
+    *,
+    acc_unit: str,
+    gyr_unit: str,
+    source: str,
+    sample_rate_hz: float,
+) -> None:
+    """Refuse counts that look like SI data, and SI-declared data that look like counts.
+
+    Counts are integer converter outputs. Accelerometer data declared ``counts`` whose values
+    are mostly (over half) non-integer and whose median norm at rest is about 1 g in m/s^2 or
+    in g are physical data declared with the wrong unit. The other way round, data declared in
+    m/s^2, g, deg/s or rad/s whose values are (over 99 %) integers with a median magnitude
+    beyond any physical reading at rest (100 g, 1000 deg/s) are raw counts.
+
+    Parameters
+    ----------
+    acc, gyr
+        ``(n, 3)`` raw samples (a subsample is enough).
+    acc_unit, gyr_unit
+        The declared raw units.
+    sample_rate_hz
+        Sets the block length of the rest detection.
+    """
+    if acc_unit == "counts" and acc.size and _integer_fraction(acc) < 1.0 - _NON_INTEGER:
+        norm = rest_acc_norm(acc, window=rest_window(sample_rate_hz))
+        looks = [u for u, g in (("m/s^2", G0), ("g", 1.0)) if _in_band(norm / g)]
+        if looks:
+            pct = 100.0 * (1.0 - _integer_fraction(acc))
+            raise InputError(
+                f"{source}: acc declared in counts but {pct:.0f} % of the values are not "
+                f"integers and the median |acc| at rest is {norm:.4g}: looks like {looks[0]}, "
+                "not counts; fix the declared acc unit (raw_units.acc / --acc-unit)"
+            )
+    for group, unit, x in (("acc", acc_unit, acc), ("gyr", gyr_unit, gyr)):
+        if unit not in _SI_MAX or not x.size or _integer_fraction(x) < _ALL_INTEGER:
+            continue
+        size = float(np.median(np.sqrt(np.einsum("ij,ij->i", x, x))))
+        if size > _SI_MAX[unit]:
+            raise InputError(
+                f"{source}: {group} declared in {unit} but the values are integers with a "
+                f"median magnitude of {size:.6g}: these look like raw counts; declare "
+                f"--{group}-unit counts (raw_units.{group}) and a --sensor-model NAME|FILE"
+            )
+
+
+def _in_band(ratio: float) -> bool:
+    return _NORM_BAND[0] <= ratio <= _NORM_BAND[1]
 
 
 def check_rotation_rate(

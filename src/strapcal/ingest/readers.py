@@ -15,7 +15,14 @@ shifted so the first sample is at ``t = 0``), or ``index`` for a sample-index co
 
 Checks (see :mod:`strapcal.ingest.checks`): missing/extra columns, empty file, non-finite values,
 strictly increasing time, declared rate against the timestamps (1 %), the resting accelerometer norm
-against 1 g in the declared unit, samples at the rails (warnings).
+against 1 g in the declared unit (with a sensor model's nominal conversion for raw units), counts
+that look like SI data and SI-declared data that look like counts, samples at the rails
+(warnings) -- only against rails that were declared (a sensor model's, or an ADC width), never
+guessed from the unit.
+
+The same readers serve ``strapcal import`` and the one-shot ``strapcal calibrate``;
+:func:`model_options` turns a sensor model (or a declared ADC width) into their ``rails`` and
+``unit_check`` options.
 """
 
 from __future__ import annotations
@@ -31,10 +38,10 @@ from typing import Literal
 import numpy as np
 import polars as pl
 
-from strapcal.datasets import ACC_UNITS, GYR_UNITS
 from strapcal.errors import InputError
 from strapcal.ingest import checks
 from strapcal.schemas import ACC, GYR, SAMPLES
+from strapcal.sensors import ACC_UNITS, GYR_UNITS, SensorModel, declared_rails, rails_of_bits
 
 __all__ = [
     "FERRARIS_SECTIONS",
@@ -45,6 +52,7 @@ __all__ = [
     "TimeUnit",
     "align_to",
     "finish_samples",
+    "model_options",
     "parse_imu_tk",
     "parse_imucal",
     "parse_mapping",
@@ -116,6 +124,54 @@ def _check_unit(group: str, unit: str, source: str) -> None:
         )
 
 
+def model_options(
+    model: SensorModel | None,
+    *,
+    raw_units: Mapping[str, str] | None = None,
+    bits: int | None = None,
+    signed: bool | None = None,
+) -> dict[str, object]:
+    """The ``rails`` and ``unit_check`` reader options that a declared sensor model (or ADC
+    width) implies.
+
+    Parameters
+    ----------
+    model
+        The session's sensor model, or ``None``.
+    raw_units
+        ``{"acc", "gyr"}`` raw units; with ``bits``, the groups in ``counts`` get the rails.
+    bits, signed
+        A declared converter width and signedness (``strapcal import --bits/--signed``) for data
+        without a model with rails.
+
+    Returns
+    -------
+    dict
+        ``rails`` (only declared ones; an empty mapping means no rails check) and, for a model
+        in raw units, ``unit_check`` ``(offsets, raw units per g)`` (the mean of the per-axis
+        scales: the unit check has a 30 % band).
+    """
+    rails = declared_rails(model)
+    if bits is not None:
+        if signed is None:
+            raise InputError("--bits needs --signed or --unsigned (how the counts are coded)")
+        if rails:
+            raise InputError(
+                f"--bits: sensor model {model.name if model else ''!r} already declares rails; "
+                "give one or the other"
+            )
+        groups = [g for g in ("acc", "gyr") if (raw_units or {}).get(g) == "counts"]
+        if not groups:
+            raise InputError(
+                "--bits applies to data in counts; declare --acc-unit/--gyr-unit counts"
+            )
+        rails = {g: rails_of_bits(bits, signed=signed) for g in groups}
+    out: dict[str, object] = {"rails": rails}
+    if model is not None and model.acc.raw_unit not in ("m/s^2", "g"):
+        out["unit_check"] = (model.acc.offsets, float(np.mean(model.acc.scales)))
+    return out
+
+
 def parse_mapping(text: str) -> dict[str, str]:
     """Parse ``"t=time_ms,acc_x=ax,..."`` into ``{"t": "time_ms", "acc_x": "ax", ...}``."""
     out: dict[str, str] = {}
@@ -153,8 +209,8 @@ def finish_samples(
     check_rate
         Refuse a declared rate that the timestamps contradict by more than 1 %.
     rails
-        Raw output rails per channel group for the saturation warning (default: the int16 range
-        for ``counts``).
+        Declared raw output rails per channel group for the saturation warning; ``None`` or a
+        group left out: no rails check (rails are never guessed from the unit).
     unit_check
         ``(offset, per_g)`` nominal conversion for raw units (counts, V, duty cycle); m/s^2 and
         g are always checked.
@@ -214,8 +270,17 @@ def finish_samples(
         chosen = np.linspace(0, n_blocks - 1, _REST_BLOCKS).astype(np.int64)
         rows = (chosen[:, None] * window + np.arange(window)).ravel()
         acc_rows = frame.select(pl.col(ACC).gather(rows))
+        gyr_rows = frame.select(pl.col(GYR).gather(rows))
     else:
-        acc_rows = frame.select(ACC)
+        acc_rows, gyr_rows = frame.select(ACC), frame.select(GYR)
+    checks.check_counts_vs_si(
+        acc_rows.to_numpy(),
+        gyr_rows.to_numpy(),
+        acc_unit=raw_units["acc"],
+        gyr_unit=raw_units["gyr"],
+        source=source,
+        sample_rate_hz=sample_rate_hz,
+    )
     offset, per_g = unit_check if unit_check is not None else ((0.0, 0.0, 0.0), None)
     if any(offset):
         acc_rows = acc_rows.select(pl.col(c) - o for c, o in zip(ACC, offset, strict=True))
@@ -229,9 +294,8 @@ def finish_samples(
         sample_rate_hz=sample_rate_hz,
         per_g=per_g,
     )
-    if rails is None:
-        rails = {g: (-32768.0, 32767.0) for g in ("acc", "gyr") if raw_units.get(g) == "counts"}
-    notes.extend(checks.check_rails(frame, rails=rails, source=source))
+    if rails:
+        notes.extend(checks.check_rails(frame, rails=rails, source=source))
     return IngestResult(
         samples=frame,
         sample_rate_hz=float(sample_rate_hz),
@@ -474,6 +538,8 @@ def parse_imucal(
     acc_unit: str | None = None,
     gyr_unit: str | None = None,
     check_rate: bool = True,
+    unit_check: tuple[tuple[float, float, float], float] | None = None,
+    rails: Mapping[str, tuple[float, float]] | None = None,
 ) -> IngestResult:
     """Parse an imucal-style session CSV (with its section JSON, or an annotated ``part`` column).
 
@@ -562,6 +628,8 @@ def parse_imucal(
         raw_units={"acc": acc_unit, "gyr": gyr_unit},
         time_from_index=True,
         check_rate=check_rate,
+        rails=rails,
+        unit_check=unit_check,
         sensor_model="si" if (acc_unit, gyr_unit) == ("m/s^2", "deg/s") else None,
         sections=_sections_frame(sections) if sections else None,
         warnings=notes,
@@ -669,12 +737,14 @@ def parse_imu_tk(
     check_rate: bool = True,
     unit_check: tuple[tuple[float, float, float], float] | None = None,
     rails: Mapping[str, tuple[float, float]] | None = None,
+    interpolate_gyro: bool = False,
 ) -> IngestResult:
     """Parse imu_tk-style files: one per sensor, ``t x y z`` per line, raw counts by default.
 
-    The accelerometer file gives the time base; the gyro is used as is when its timestamps are
-    the same, else linearly interpolated at the accelerometer times (accelerometer samples outside
-    the gyro's time span are dropped, with a warning).
+    Both files must carry the same timestamps (one sample clock); otherwise the error names both
+    files and where they first differ. With ``interpolate_gyro`` the gyro is instead linearly
+    interpolated at the accelerometer times (accelerometer samples outside the gyro's time span
+    are dropped, with a warning).
     """
     _check_unit("acc", acc_unit, acc_source)
     _check_unit("gyr", gyr_unit, gyr_source)
@@ -686,6 +756,20 @@ def parse_imu_tk(
     ta, tg = a[:, 0] * scale, g[:, 0] * scale
     checks.check_time(ta, source=acc_source)
     checks.check_time(tg, source=gyr_source)
+    if not interpolate_gyro and not (ta.shape == tg.shape and np.array_equal(ta, tg)):
+        if ta.size != tg.size:
+            where = (
+                f"{ta.size} vs {tg.size} samples, spans {a[0, 0]:.9g}..{a[-1, 0]:.9g} vs "
+                f"{g[0, 0]:.9g}..{g[-1, 0]:.9g} {time_unit}"
+            )
+        else:
+            i = int(np.argmax(ta != tg))
+            where = f"first at sample {i}: t={a[i, 0]:.9g} vs {g[i, 0]:.9g} {time_unit}"
+        raise InputError(
+            f"{acc_source} and {gyr_source}: the accelerometer and gyro timestamps differ "
+            f"({where}); record both on one sample clock, or resample the gyro onto the "
+            "accelerometer times (--interpolate-gyro)"
+        )
     keep, gv, notes = align_to(ta, tg, g[:, 1:], source=gyr_source, what="gyro")
     t0 = ta[keep][0]
     frame = pl.DataFrame(

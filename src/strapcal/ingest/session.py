@@ -17,6 +17,7 @@ from strapcal.datasets import (
     SAMPLES_FILE,
     SESSION_FILE,
     SessionMeta,
+    check_raw_units,
     parse_session_yaml,
     sha256_bytes,
     source_hash,
@@ -25,16 +26,60 @@ from strapcal.errors import ConfigError, InputError
 from strapcal.ingest import checks
 from strapcal.ingest.readers import SAMPLE_COLUMNS
 from strapcal.schemas import ACC, GYR
+from strapcal.sensors import (
+    SENSOR_MODELS,
+    SensorModel,
+    dump_sensor_model,
+    is_model_file,
+    parse_sensor_model,
+)
 
 __all__ = [
     "PROTOCOL_FILE",
+    "SENSOR_MODEL_FILE",
     "load_session",
     "read_samples_parquet",
     "resolve_protocol_yaml",
+    "resolve_session_sensor_model",
     "session_row",
 ]
 
 PROTOCOL_FILE = "protocol.yaml"
+#: Name of the sensor-model file ``strapcal import --sensor-model FILE`` copies into a session.
+SENSOR_MODEL_FILE = "sensor_model.yaml"
+
+
+def resolve_session_sensor_model(
+    spec: str,
+    *,
+    session_files: Mapping[str, bytes],
+    project_files: Mapping[str, bytes] | None = None,
+    source: str,
+) -> SensorModel | None:
+    """The sensor model a session's ``sensor_model`` field names, or ``None`` for none.
+
+    A shipped name gives the shipped model; a ``.yaml``/``.yml`` path is looked up in the
+    session's files (``session_files``, names relative to the session folder), then in
+    ``project_files`` (paths relative to the project folder); ``none`` and free labels give
+    ``None``.
+
+    Raises
+    ------
+    ConfigError
+        The file is in neither place, or is not a valid sensor-model document.
+    """
+    if not is_model_file(spec):
+        return SENSOR_MODELS.get(spec)
+    if spec in session_files:
+        return parse_sensor_model(session_files[spec], source=f"{source}/{spec}")
+    project = project_files or {}
+    if spec in project:
+        return parse_sensor_model(project[spec], source=spec)
+    raise ConfigError(
+        f"{source}/{SESSION_FILE}: field 'sensor_model': sensor-model file {spec!r} is neither "
+        f"in the session folder nor in the project files read here; copy it into {source}/ "
+        "(or re-import with --sensor-model FILE, which does)"
+    )
 
 
 def resolve_protocol_yaml(
@@ -116,14 +161,29 @@ def read_samples_parquet(data: bytes, *, source: str) -> pl.DataFrame:
 
 
 def session_row(
-    meta: SessionMeta, *, protocol_yaml: str | None, files: Mapping[str, bytes]
+    meta: SessionMeta,
+    *,
+    protocol_yaml: str | None,
+    files: Mapping[str, bytes],
+    sensor_model: SensorModel | None = None,
 ) -> dict[str, Any]:
-    """The SESSIONS row of a session (``source_hash`` over all of its files)."""
+    """The SESSIONS row of a session (``source_hash`` over all of its files).
+
+    ``sensor_model`` is the session's resolved model; when not given it is resolved from
+    ``meta.sensor_model`` and the session's own ``files``
+    (:func:`resolve_session_sensor_model`). The row's ``sensor_model`` is the model's name
+    (``meta.sensor_model`` when there is no model) and ``sensor_model_yaml`` its document.
+    """
+    if sensor_model is None:
+        sensor_model = resolve_session_sensor_model(
+            meta.sensor_model, session_files=files, source=f"datasets/{meta.unit}/{meta.session}"
+        )
     return {
         "unit": meta.unit,
         "session": meta.session,
         "date": meta.date,
-        "sensor_model": meta.sensor_model,
+        "sensor_model": sensor_model.name if sensor_model is not None else meta.sensor_model,
+        "sensor_model_yaml": dump_sensor_model(sensor_model) if sensor_model is not None else None,
         "acc_raw_unit": meta.raw_units["acc"],
         "gyr_raw_unit": meta.raw_units["gyr"],
         "sample_rate_hz": meta.sample_rate_hz,
@@ -142,6 +202,7 @@ def load_session(
     unit: str,
     session: str,
     project_protocols: Mapping[str, bytes] | None = None,
+    project_files: Mapping[str, bytes] | None = None,
     check_rate: bool = True,
 ) -> tuple[pl.DataFrame, dict[str, Any]]:
     """Check one session's files and return its samples and SESSIONS row.
@@ -154,6 +215,9 @@ def load_session(
         The folder names; session.yaml must agree.
     project_protocols
         Protocol name to the bytes of the project's ``protocols/<name>.yaml``.
+    project_files
+        Project-relative path to bytes, where a ``sensor_model`` file path that is not in the
+        session folder is looked up.
     check_rate
         Refuse a declared ``sample_rate_hz`` the timestamps contradict by more than 1 %.
 
@@ -185,6 +249,16 @@ def load_session(
                 f"{where}/{name}: content changed since it was recorded (sha256 {actual[:12]}... "
                 f"!= {digest[:12]}... in session.yaml); re-import the session or fix content_hashes"
             )
+    model = resolve_session_sensor_model(
+        meta.sensor_model, session_files=files, project_files=project_files, source=where
+    )
+    if model is not None:
+        check_raw_units(
+            meta.raw_units,
+            sensor_model=meta.sensor_model,
+            source=f"{where}/{SESSION_FILE}",
+            model=model,
+        )
     source = f"{where}/{SAMPLES_FILE}"
     frame = read_samples_parquet(files[SAMPLES_FILE], source=source)
     t = frame["t"].to_numpy()
@@ -201,4 +275,5 @@ def load_session(
     samples = frame.select(
         pl.lit(unit, pl.String).alias("unit"), pl.lit(session, pl.String).alias("session"), pl.all()
     )
-    return samples, session_row(meta, protocol_yaml=protocol_yaml, files=files)
+    row = session_row(meta, protocol_yaml=protocol_yaml, files=files, sensor_model=model)
+    return samples, row

@@ -376,10 +376,8 @@ def truth_coefficients(
         p_gyr = np.array(truth.gyr_params)
     elif relative_to == "nominal":
         model = get_sensor_model(truth.sensor_model)
-        acc_sf = (model.acc.scale,) * 3
-        acc_b = (model.acc.offset,) * 3
-        gyr_sf = (model.gyr.scale,) * 3
-        gyr_b = (model.gyr.offset,) * 3
+        acc_sf, acc_b = model.acc.scales, model.acc.offsets
+        gyr_sf, gyr_b = model.gyr.scales, model.gyr.offsets
         p_acc, p_gyr = equivalent_triad(
             truth, acc_sf=acc_sf, acc_braw=acc_b, gyr_sf=gyr_sf, gyr_braw=gyr_b
         )

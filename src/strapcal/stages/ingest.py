@@ -103,6 +103,9 @@ def ingest_datasets(ctx: StageContext, params: IngestParams) -> dict[str, pl.Dat
 
     ``sessions.protocol_yaml`` is the session's own protocol.yaml, else the project's
     ``protocols/<name>.yaml``, else the shipped protocol (null for protocol ``none``).
+    ``sessions.sensor_model_yaml`` is the document of the session's sensor model (a shipped
+    model, or a sensor-model file in the session folder or among the project's source files;
+    null for ``none`` or a free label).
     """
     from strapcal.ingest.session import load_session
 
@@ -124,6 +127,9 @@ def ingest_datasets(ctx: StageContext, params: IngestParams) -> dict[str, pl.Dat
             f"ingest.datasets: params.sessions names {missing[0]!r}, which is not a session of "
             f"unit {unit!r}{hint}; sessions: {', '.join(sorted(by_session)) or 'none'}"
         )
+    project_files = {
+        path: data for path, data in ctx.sources.items() if path.partition("/")[0] not in by_session
+    }
     frames, rows = [], []
     for name in sorted(set(wanted)):
         samples, row = load_session(
@@ -131,6 +137,7 @@ def ingest_datasets(ctx: StageContext, params: IngestParams) -> dict[str, pl.Dat
             unit=unit,
             session=name,
             project_protocols=protocols,
+            project_files=project_files,
             check_rate=params.check_rate,
         )
         frames.append(samples)
