@@ -73,7 +73,7 @@ def test_same_seed_same_bytes_and_units_differ() -> None:
 
 
 # --------------------------------------------------------------------------- model inversion
-@pytest.mark.parametrize("preset", ["paper", "consumer_mems", "tactical"])
+@pytest.mark.parametrize("preset", ["paper", "consumer_mems", "unsigned16", "tactical"])
 def test_noise_free_static_data_fits_the_model_to_1e_9(preset: str) -> None:
     truth = _unit(preset)
     p = protocols.get("eighteen_position")
@@ -177,7 +177,7 @@ def test_unknown_preset_suggests_names() -> None:
 
 
 # ------------------------------------------------------------------------------------- noise
-@pytest.mark.parametrize("preset", ["paper", "consumer_mems"])
+@pytest.mark.parametrize("preset", ["paper", "consumer_mems", "unsigned16"])
 def test_noise_psd_matches_the_density_below_the_bandwidth(preset: str) -> None:
     truth = _unit(preset)
     fs = 200.0

@@ -32,6 +32,15 @@ Shipped presets
     An MPU-6050-class unit in counts (sensor model ``mpu6050``: 16384 LSB/g, 131 LSB/(deg/s)),
     1-count quantisation and 16-bit rails, 400 ug/sqrt(Hz) and 0.005 deg/s/sqrt(Hz) at 44/42 Hz,
     datasheet-sized zero-offsets, sensitivity tolerances and temperature drifts.
+``unsigned16``
+    A consumer unit in unsigned 16-bit counts (sensor model ``consumer_u16``: 0..65535 rails,
+    32768 at zero input, 414 counts per m/s^2 = 4060 per g and 4777 counts per rad/s = 83.4 per
+    deg/s). Per axis the offsets spread by 200 counts around 32768 and the scales by 1 %; the
+    accelerometer axes are misaligned by 1.5, -2.0 and 2.5 deg (``theta_yz``, ``theta_xy``,
+    ``theta_zx``) and the gyro triad is that of the accelerometer rotated by ``(2.0, -3.0, 2.5)``
+    deg (about x, y, z), plus 0.15 deg of its own non-orthogonality (see :data:`UNSIGNED16`).
+    Consumer MEMS noise (400 ug/sqrt(Hz), 0.005 deg/s/sqrt(Hz) at 40 Hz), 1-count quantisation,
+    100 Hz.
 ``tactical``
     A small-error unit in SI units (sensor model ``si``: m/s^2 and deg/s), 50 ug/sqrt(Hz) and
     0.002 deg/s/sqrt(Hz) at 100 Hz, no quantisation and no rails.
@@ -67,6 +76,7 @@ from strapcal.models import G0
 __all__ = [
     "DRIFT_FIELDS",
     "PRESETS",
+    "UNSIGNED16",
     "DriftNoise",
     "Preset",
     "check_drift_fields",
@@ -320,6 +330,60 @@ CONSUMER_MEMS = Preset(
     temp_quant_c=1.0 / 340.0,
 )
 
+_DEG = math.pi / 180.0
+
+
+def _rotated_gyro_angles(acc_angles: Vec3, rotation_deg: Vec3) -> Vec12:
+    """The six gyro angles (:data:`strapcal.models.GYR_PARAMS` order) of a gyro triad that is the
+    accelerometer triad (angles ``theta_yz, theta_xy, theta_zx``, rad) rotated by the small
+    rotation vector ``rotation_deg`` (about x, y, z): to first order
+    ``M_g = M_a + [r]_x`` (Eq. 6 and 7), i.e. ``phi_xz = theta_yz + r_z``, ``phi_yz = r_z``,
+    ``phi_zy = r_y``, ``phi_xy = -theta_xy - r_y``, ``phi_yx = theta_zx + r_x``,
+    ``phi_zx = r_x``."""
+    t_yz, t_xy, t_zx = acc_angles
+    r_x, r_y, r_z = (v * _DEG for v in rotation_deg)
+    return (t_yz + r_z, r_z, r_y, -t_xy - r_y, t_zx + r_x, r_x)
+
+
+_U16_ACC_ANGLES: Vec3 = (1.5 * _DEG, -2.0 * _DEG, 2.5 * _DEG)
+_U16_GYRO_ROTATION_DEG: Vec3 = (2.0, -3.0, 2.5)
+
+UNSIGNED16 = Preset(
+    name="unsigned16",
+    description="consumer IMU in unsigned 16-bit counts (offset 32768, 414/(m/s^2), 4777/(rad/s))",
+    sensor_model="consumer_u16",
+    acc_sf_mean=(414.0 * G0,) * 3,  # counts per g: 414 counts per m/s^2
+    acc_sf_sd=(0.01 * 414.0 * G0,) * 3,  # 1 % sensitivity spread
+    acc_braw_mean=(32768.0,) * 3,  # counts at 0 g
+    acc_braw_sd=(200.0,) * 3,  # some hundred counts (about 50 mg)
+    gyr_sf_mean=(4777.0 * _DEG,) * 3,  # counts per deg/s: 4777 counts per rad/s
+    gyr_sf_sd=(0.01 * 4777.0 * _DEG,) * 3,
+    gyr_braw_mean=(32768.0,) * 3,  # counts at rest
+    gyr_braw_sd=(200.0,) * 3,  # about 2.4 deg/s
+    acc_triad_mean=_U16_ACC_ANGLES + (0.0,) * 9,
+    acc_triad_sd=(0.15 * _DEG,) * 3 + (0.05,) * 3 + (0.005,) * 3 + (4e-5,) * 3,
+    gyr_triad_mean=_rotated_gyro_angles(_U16_ACC_ANGLES, _U16_GYRO_ROTATION_DEG) + (0.0,) * 6,
+    gyr_triad_sd=(0.15 * _DEG,) * 6 + (0.3,) * 3 + (0.005,) * 3,
+    acc_tc1_sd=_acc_tc(bias=0.4e-3 * G0, scale=2e-4, angle=1e-5),
+    acc_tc2_sd=_acc_tc(bias=8e-6 * G0, scale=2e-6),
+    gyr_tc1_sd=_gyr_tc(bias=0.03, scale=1.6e-4, angle=1e-5),
+    gyr_tc2_sd=_gyr_tc(bias=5e-4, scale=2e-6),
+    acc_hyst_sd=0.01,
+    gyr_hyst_sd=0.05,
+    hysteresis_span_c=10.0,
+    gyr_g_sens_sd=0.05,
+    acc_noise_density=400.0 * _UG,
+    acc_bandwidth_hz=40.0,
+    gyr_noise_density=0.005,
+    gyr_bandwidth_hz=40.0,
+    acc_quant=1.0,
+    gyr_quant=1.0,
+    thermal_tau_s=90.0,
+    temp_noise_c=0.05,
+    temp_quant_c=0.01,
+    sample_rate_hz=100.0,
+)
+
 TACTICAL = Preset(
     name="tactical",
     description="tactical-grade unit with small errors, data in m/s^2 and deg/s",
@@ -356,7 +420,7 @@ TACTICAL = Preset(
     sample_rate_hz=400.0,
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, CONSUMER_MEMS, TACTICAL)}
+PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, CONSUMER_MEMS, UNSIGNED16, TACTICAL)}
 
 
 def preset_names() -> list[str]:
