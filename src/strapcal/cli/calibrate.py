@@ -103,6 +103,16 @@ def _print_rich(doc: dict[str, Any], method: str) -> None:
             rest = [_fmt(by[(m, p)]["value"]) if (m, p) in by else "" for m in others]
             table.add_row(p, _fmt(a["value"]), _fmt(a["se"]), *rest, a["unit"])
         console.print(table)
+        conv = doc["conversions"].get(sensor)
+        if conv is not None:
+            per = "g" if sensor == "acc" else "deg/s"
+            off = ", ".join(f"{x:.6g}" for x in conv["offset"])
+            sc = ", ".join(f"{x:.6g}" for x in conv["scale"])
+            console.print(
+                f"conversion: offset ({off}) {conv['raw_unit']}, scale ({sc}) "
+                f"{conv['raw_unit']}/{per} [{conv['source']}]",
+                markup=False,
+            )
         info = doc["residuals"][sensor][first]
         before = "" if info["rms_before"] is None else f"{info['rms_before']:.4g} -> "
         after = "-" if info["rms_after"] is None else f"{info['rms_after']:.4g}"

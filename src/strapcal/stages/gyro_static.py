@@ -107,11 +107,15 @@ class HandheldParams:
         Local gravity [m/s^2].
     fix_nonlinearity
         Hold the accelerometer ``S_nl`` at 0 (hand-held poses rarely reach +-1 g on every axis).
+    require_gyro
+        A session whose rotations cannot determine the gyro fails the stage (default); with
+        ``false`` its accelerometer rows are written and the gyro rows are null.
     """
 
     sessions: tuple[str, ...] = ("handheld",)
     g_local: float | None = None
     fix_nonlinearity: bool = True
+    require_gyro: bool = True
 
     def site(self) -> Site:
         """The calibration site (standard gravity unless ``g_local`` is given)."""
@@ -120,6 +124,12 @@ class HandheldParams:
     def __post_init__(self) -> None:
         object.__setattr__(self, "sessions", tuple(self.sessions))
         self.site()
+        for name in ("fix_nonlinearity", "require_gyro"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(
+                    f"fit.handheld: params.{name} must be true or false, got "
+                    f"{getattr(self, name)!r}"
+                )
 
 
 def _session(
@@ -193,6 +203,7 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
             site=params.site(),
             gyr_rails=rails,
             fix_nonlinearity=params.fix_nonlinearity,
+            require_gyro=params.require_gyro,
             raw_units=(str(row["acc_raw_unit"]), str(row["gyr_raw_unit"])),
             what=f"fit.handheld: session {row['session']!r}",
         )

@@ -1,0 +1,175 @@
+"""``strapcal calibrate`` on raw counts of a sensor nobody described: no model, no prior.
+
+The recordings are simulated with the ``unsigned16`` preset (unsigned 16-bit counts around 32768,
+~414 counts per m/s^2, ~4777 counts per rad/s, a gyro triad rotated from the accelerometer's) and a
+free hand-held protocol: a 50 s rest, then 37 poses joined by free rotations.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from strapcal import protocols
+from strapcal.cli import app
+from strapcal.models import acc_forward, gyr_forward
+from strapcal.sim import draw_unit, get_preset, simulate_session
+
+PROTOCOL = """name: handheld37
+version: 1
+description: hand-held, 50 s rest then 37 poses
+sensor: both
+options: {free_poses: true, min_static_s: 1}
+steps:
+  - {kind: static, duration_s: 50, label: initial rest}
+  - repeat:
+      times: 37
+      steps:
+        - {kind: rotation, duration_s: 3, label: 'move {i}'}
+        - {kind: static, duration_s: 4, label: 'pose {i}'}
+"""
+COUNTS = ("--raw-units", "acc=counts,gyr=counts")
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, object]:
+    root = tmp_path_factory.mktemp("counts")
+    proto_path = root / "handheld37.yaml"
+    proto_path.write_text(PROTOCOL)
+    unit = draw_unit(get_preset("unsigned16"), unit="u16-1", seed=2)
+    sim = simulate_session(unit, protocols.parse(PROTOCOL, source="t"), session="s1", seed=2)
+    data = root / "session.parquet"
+    sim.samples.drop("step").write_parquet(data)
+    return data, proto_path, sim
+
+
+def _run(*args: object) -> object:
+    return CliRunner().invoke(app, ["calibrate", *map(str, args)])
+
+
+def _end_to_end(doc: dict, sensor: str, raw: np.ndarray) -> np.ndarray:
+    """Calibrated outputs of raw readings under the document's conversion and coefficients."""
+    conv = doc["conversions"][sensor]
+    rows = [c for c in doc["coefficients"] if c["sensor"] == sensor]
+    vec = np.array([c["value"] or 0.0 for c in rows])
+    unit = 9.80665 if sensor == "acc" else 1.0
+    phys = (raw - np.array(conv["offset"])) * unit / np.array(conv["scale"])
+    return (acc_forward if sensor == "acc" else gyr_forward)(vec, phys)
+
+
+def test_counts_with_no_prior_reach_the_optimum_of_a_declared_model(recording, tmp_path):
+    """From counts with no model the fit ends where it ends from the right datasheet model: the
+    same calibrated map raw -> platform (affine equivariance of the joint fit)."""
+    data, proto, sim = recording
+    res = _run(data, "--protocol", proto, *COUNTS, "--json")
+    assert res.exit_code == 0, res.stderr
+    free = json.loads(res.stdout)
+    assert free["conversions"]["acc"]["source"].startswith("data: ellipsoid")
+    assert free["conversions"]["gyr"]["source"].startswith("data: rest level and scale")
+    model = tmp_path / "u16.yaml"
+    model.write_text(_model_yaml(sim))
+    res = _run(data, "--protocol", proto, "--sensor-model", model, "--json")
+    assert res.exit_code == 0, res.stderr
+    declared = json.loads(res.stdout)
+    rng = np.random.default_rng(0)
+    raw_a = 32768 + rng.normal(0, 4000, (20, 3))
+    raw_g = 32768 + rng.normal(0, 4000, (20, 3))
+    for sensor, raw, tol in (("acc", raw_a, 1e-6), ("gyr", raw_g, 1e-5)):
+        a, b = _end_to_end(free, sensor, raw), _end_to_end(declared, sensor, raw)
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol * np.abs(b).max())
+
+
+def _model_yaml(sim) -> str:
+    from strapcal.sensors import get_sensor_model
+
+    m = get_sensor_model(sim.meta.sensor_model)
+    return f"""name: u16-datasheet
+description: the unsigned16 unit's datasheet values
+acc:
+  raw_unit: counts
+  offset: {float(np.mean(m.acc.offset))}
+  scale: {float(np.mean(m.acc.scale))}
+  rails: {{bits: 16, signed: false}}
+  range_g: 4
+gyr:
+  raw_unit: counts
+  offset: {float(np.mean(m.gyr.offset))}
+  scale: {float(np.mean(m.gyr.scale))}
+  rails: {{low: 0, high: 65535}}
+  range_dps: 500
+temp_range_c: [-40, 85]
+"""
+
+
+def test_gyro_not_determinable_leaves_the_accelerometer_and_says_why(recording, tmp_path):
+    """Every rotation touches the declared rails: the gyro cannot be integrated. The accelerometer
+    still stands (exit 0, reason on stderr); --require gyr makes it an error."""
+    data, proto, sim = recording
+    frame = pl.read_parquet(data)
+    g = frame.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()
+    moving = np.abs(g - np.median(g, axis=0)).max(axis=1) > 1500  # > ~18 deg/s on some axis
+    spiked = frame.with_columns(
+        pl.when(pl.Series(moving)).then(pl.lit(65535.0)).otherwise(pl.col("gyr_y")).alias("gyr_y")
+    )
+    path = tmp_path / "railed.parquet"
+    spiked.write_parquet(path)
+    model = tmp_path / "u16.yaml"
+    model.write_text(_model_yaml(sim))
+    res = _run(path, "--protocol", proto, "--sensor-model", model, "--json")
+    assert res.exit_code == 0, res.stderr
+    assert "gyro not calibrated" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    doc = json.loads(res.stdout)
+    assert doc["gyro"]["calibrated"] is False and doc["gyro"]["reason"]
+    assert {c["sensor"] for c in doc["coefficients"]} == {"acc"}
+    res = _run(path, "--protocol", proto, "--sensor-model", model, "--require", "gyr")
+    assert res.exit_code != 0, res.output
+    assert "saturated" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_counts_declared_for_si_data_and_too_few_poses_are_one_line_errors(recording, tmp_path):
+    data, proto, _ = recording
+    si = tmp_path / "si.parquet"
+    frame = pl.read_parquet(data)
+    frame.with_columns([((pl.col(f"acc_{a}") - 32768.0) / 414.0) for a in "xyz"]).write_parquet(si)
+    res = _run(si, "--protocol", proto, *COUNTS)
+    assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
+    assert "counts" in res.stderr, res.stderr
+    short = tmp_path / "short.parquet"
+    frame.filter(pl.col("t") < 80.0).write_parquet(short)
+    res = _run(short, "--protocol", proto, *COUNTS)
+    assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
+    assert "at least 9" in res.stderr, res.stderr
+
+
+def _xyz_text(t: np.ndarray, xyz: np.ndarray) -> str:
+    return "".join(
+        f"{a:.6f} {x:.0f} {y:.0f} {z:.0f}\n" for a, (x, y, z) in zip(t, xyz, strict=True)
+    )
+
+
+def test_imu_tk_pair_reads_through_the_import_reader(recording, tmp_path):
+    """The two plain-text files of an imu_tk recording (acc and gyro, same timestamps) give the
+    calibration of the same samples in one table; mismatched timestamps are refused."""
+    data, proto, _ = recording
+    frame = pl.read_parquet(data)
+    t = frame["t"].to_numpy()
+    acc, gyr = tmp_path / "acc.txt", tmp_path / "gyr.txt"
+    acc.write_text(_xyz_text(t, frame.select(["acc_x", "acc_y", "acc_z"]).to_numpy()))
+    gyr.write_text(_xyz_text(t, frame.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()))
+    res = _run(acc, "--gyro-file", gyr, "--protocol", proto, *COUNTS, "--json")
+    assert res.exit_code == 0, res.stderr
+    pair = json.loads(res.stdout)
+    single = json.loads(_run(data, "--protocol", proto, *COUNTS, "--json").stdout)
+    for a, b in zip(pair["coefficients"], single["coefficients"], strict=True):
+        assert (a["sensor"], a["parameter"]) == (b["sensor"], b["parameter"])
+        assert a["value"] == pytest.approx(b["value"], rel=1e-6, abs=1e-9)
+    shifted = tmp_path / "gyr_shifted.txt"
+    shifted.write_text(_xyz_text(t + 0.003, frame.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()))
+    res = _run(acc, "--gyro-file", shifted, "--protocol", proto, *COUNTS)
+    assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1, res.output
+    assert "gyr_shifted.txt" in res.stderr and "acc.txt" in res.stderr, res.stderr
