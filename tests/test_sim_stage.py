@@ -14,6 +14,7 @@ from strapcal.pipeline.registry import StageContext, get_stage
 from strapcal.pipeline.store import parquet_bytes
 from strapcal.protocols import loader
 from strapcal.schemas import COEFFICIENTS, SAMPLES, SESSIONS, check_frame
+from strapcal.sensors import dump_sensor_model, get_sensor_model, session_sensor_model
 from strapcal.sim import draw_unit, get_preset, simulate_session
 from strapcal.sim.io import write_session
 from strapcal.stages.sim import EXAMPLES, TRUTH_SEGMENTS, SimulateParams, simulate
@@ -45,6 +46,19 @@ def test_example_outputs_follow_the_contracts_and_are_deterministic() -> None:
     row = a["sessions"].row(0, named=True)
     assert row["protocol_yaml"] == protocols.dump(protocols.get("eighteen_position"))
     assert row["sample_rate_hz"] == 100.0 and row["unit"] == "sim-0001"
+    # the session carries its sensor model's document (part of every downstream cache key)
+    assert row["sensor_model_yaml"] == dump_sensor_model(get_sensor_model(row["sensor_model"]))
+
+
+def test_unsigned16_sessions_carry_their_counts_model() -> None:
+    out = _run(SimulateParams(preset="unsigned16", protocols=("eighteen_position",)))
+    row = out["sessions"].row(0, named=True)
+    assert (row["sensor_model"], row["acc_raw_unit"], row["gyr_raw_unit"]) == (
+        "consumer_u16",
+        "counts",
+        "counts",
+    )
+    assert session_sensor_model(row) is get_sensor_model("consumer_u16")
 
 
 def test_one_session_per_protocol_with_one_truth_per_unit() -> None:
