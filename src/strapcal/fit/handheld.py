@@ -230,14 +230,12 @@ MIN_MOTIONS = 5
 #: noise model's (reduced chi-square above its square). See :func:`fit_handheld`.
 MISFIT_RMS_RATIO = 100.0
 #: Relative step of the scale search grid (in log scale) and its span around the lower bound.
-_GRID_STEP = 0.05
+_GRID_STEP = 0.08
 _SPAN_BELOW, _SPAN_ABOVE = 1.5, 8.0
-_SEARCH_BLOCKS = 64  # rotation increments per motion in the search (block sums of the rates)
+_SEARCH_BLOCKS = 32  # rotation increments per motion in the search (block sums of the rates)
 
 
-def _scale_start(
-    rates: Array, dt: Array, u0: Array, u1: Array, *, stated: bool
-) -> tuple[float, str | None]:
+def _scale_start(rates: Array, dt: Array, u0: Array, u1: Array) -> tuple[float, str | None]:
     """Scalar gyro scale ``s`` (deg/s per unit of the rates) to start the joint fit at ``T = s I``.
 
     Each motion turns the gravity direction by ``theta_k = angle(u_k, u_{k+1})``, a lower bound of
@@ -247,10 +245,11 @@ def _scale_start(
     gravity by :data:`SCALE_TURN_DEG` or more (one bad motion cannot lift it) is the lower bound
     ``s_lo``; the direction residual of ``T = s I``, ``sum_k |u_{k+1} - R_k(s)^T u_k|^2`` (bounded:
     at most 4 per motion, so a wrapped or wild motion cannot dominate it), is then evaluated on a
-    log grid (steps of 5 %) from ``s_lo / 1.5`` to ``8 s_lo`` -- and over ``[1/1.5, 1.5]`` when the
-    unit is stated -- and its minimum refined by a parabola in ``log s``. The grid integrates block
-    sums of the rates (:data:`_SEARCH_BLOCKS` per motion), close enough for a start; the joint
-    Gauss-Newton takes over from there.
+    log grid (steps of 8 %) from ``s_lo / 1.5`` (per-axis scales differ) to ``8 s_lo`` (the
+    paths of the best motions may be up to 8 times their gravity turns), and its minimum refined
+    by a parabola in ``log s``. The grid integrates block sums of the rates
+    (:data:`_SEARCH_BLOCKS` per motion), close enough for a start; the joint Gauss-Newton takes
+    over from there. The search costs about 5 ms for 37 motions.
 
     Returns ``(s, None)``, or ``(nan, reason)`` when the motions cannot fix the scale.
     """
@@ -269,8 +268,6 @@ def _scale_start(
     ratio = np.sort(theta[big] / path[big])
     s_lo = float(ratio[-2])
     lo, hi = math.log(s_lo / _SPAN_BELOW), math.log(s_lo * _SPAN_ABOVE)
-    if stated:  # the stated unit is s = 1
-        lo, hi = min(lo, -math.log(_SPAN_BELOW)), max(hi, math.log(_SPAN_BELOW))
     grid = np.exp(np.linspace(lo, hi, int(math.ceil((hi - lo) / _GRID_STEP)) + 1))
     # block sums of w dt: the rotation vectors at scale s are s * pi/180 * blocks
     kk, big_l = dt.shape
@@ -307,8 +304,8 @@ class HandheldFit:
     the ``w_o`` passed in) when it was ``None``, and then ``1 + dS`` is that unit per deg/s.
     ``gyr_scale_start`` is the scalar scale the search found (deg/s per unit of
     ``w_o / w_unit_per_dps``) and the joint fit started from; ``chi2_reduced`` the joint fit's
-    reduced chi-square (all residuals, whitened by the noise model). ``dropped`` lists the motions (by
-    index of the pose they start from) excluded, with the reason.
+    reduced chi-square (all residuals, whitened by the noise model). ``dropped`` lists the
+    motions (by index of the pose they start from) excluded, with the reason.
 
     When the gyro was not determinable and the fit was called with ``require_gyro=False``,
     ``gyr_reason`` says why; every gyro parameter is then ``None`` and unobservable,
@@ -418,9 +415,9 @@ def fit_handheld(
         largest such effect of a consumer MEMS gyro, its g-sensitivity (0.05 deg/s/g simulated),
         gives 4-8 times the noise; a fit stuck far from the optimum gives over 1000 times (65-85
         deg of residual where 0.02 deg is predicted), one motion of 37 with half its samples
-        missing 140-970 times. Beyond 100 times the residual is not noise the model describes: a wrong
-        optimum, a pose that was not still, or samples missing from a motion; the linearised
-        covariance would mean nothing.
+        missing 140-970 times. Beyond 100 times the residual is not noise the model describes:
+        a wrong optimum, a pose that was not still, or samples missing from a motion; the
+        linearised covariance would mean nothing.
     """
     tt = np.asarray(t, dtype=np.float64)
     fa = np.asarray(f_o, dtype=np.float64)
@@ -546,7 +543,6 @@ def fit_handheld(
         dt,
         u[keep_a],
         u1,
-        stated=w_unit_per_dps is not None,
     )
     if why_not is not None:
         return acc_only(why_not + hint)
@@ -661,8 +657,8 @@ def fit_handheld(
     it = 0
     # two passes: weights at the start (T = s0 I), then at the first pass's solution (the
     # integrated gyro noise scales with T, the directions' noise with the accelerometer
-    # calibration); the step that meets the stop rule is taken too, so that fits from different
-    # starts end on the same point to far below the stop rule's 1e-3 standard errors
+    # calibration); in the second pass the step that meets the stop rule is taken too, so that
+    # fits from different starts end on the same point to far below its 1e-3 standard errors
     for _pass in range(2):
         wk = weights(cur)
         rw = _mat(wk, cur["res"])
@@ -678,6 +674,9 @@ def fit_handheld(
             se_now = np.sqrt(np.abs(np.diag(cov_now)))
             # the step would move nothing by more than 1e-3 s.e.
             small = bool(np.max(np.abs(step) / np.maximum(se_now, 1e-300)) < 1e-3)
+            if small and _pass == 0:
+                converged = True
+                break
             cand = model(pa + step[:na], tm + step[cols_t].reshape(3, 3), bg + step[cols_b])
             rw2 = _mat(wk, cand["res"])
             c2 = float(rw2 @ rw2)
