@@ -173,3 +173,59 @@ def test_imu_tk_pair_reads_through_the_import_reader(recording, tmp_path):
     res = _run(acc, "--gyro-file", shifted, "--protocol", proto, *COUNTS)
     assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1, res.output
     assert "gyr_shifted.txt" in res.stderr and "acc.txt" in res.stderr, res.stderr
+
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "imucal_ferraris_session"
+
+
+def test_real_ferraris_counts_with_no_prior_match_imucal():
+    """The real annotated Ferraris session in raw counts (imucal's example data), calibrated with
+    no sensor model at all, gives imucal's accelerometer map on the same counts: our ``A`` is
+    imucal's ``K_a R_a`` (module docstring of strapcal.fit.ferraris), so the calibrated length of
+    any raw difference vector must agree (biases differ by design, the frames by a rotation), to
+    the noise of the pose means. The
+    three turns integrate to the protocol's -360 deg."""
+    pytest.importorskip("imucal")
+    csv = REAL / "annotated_session.csv"
+    if not csv.exists():
+        pytest.skip("../shared/data/imucal_ferraris_session is only present beside a checkout")
+    import pandas as pd
+    from imucal import FerrarisCalibration, ferraris_regions_from_df
+
+    res = _run(
+        csv,
+        "--format",
+        "imucal",
+        "--protocol",
+        "ferraris",
+        "--sample-rate",
+        204.8,
+        *COUNTS,
+        "--gravity",
+        9.81,
+        "--json",
+    )  # fmt: skip  (imucal's g is 9.81)
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["conversions"]["acc"]["source"].startswith("data:")
+    assert doc["conversions"]["gyr"]["source"].startswith("data:")
+    angles = " ".join(doc["residuals"]["gyr"]["ferraris"]["notes"])
+    for k in ("x_rot", "y_rot", "z_rot"):
+        ang = float(angles.split(f"{k} ")[1].split(",")[0].split(" ")[0])
+        assert abs(ang + 360.0) < 0.1, angles
+
+    df = pd.read_csv(csv, header=0, index_col=[0, 1])
+    ref = FerrarisCalibration().compute(
+        ferraris_regions_from_df(df), sampling_rate_hz=204.8,
+        from_acc_unit="a.u.", from_gyr_unit="a.u.",
+    )  # fmt: skip
+    ka_ra = np.asarray(ref.K_a) @ np.asarray(ref.R_a)
+    d = np.random.default_rng(1).normal(0.0, 2000.0, (20, 3))
+    ours = _end_to_end(doc, "acc", 32768 + d) - _end_to_end(doc, "acc", np.full((20, 3), 32768.0))
+    theirs = np.linalg.solve(ka_ra, d.T).T
+    # not 1e-9: imucal averages the whole annotated sections, we the detected (trimmed) stills;
+    # the pose means differ by their noise (~5e-5 relative). A wrong gravity (9.80665 against
+    # imucal's 9.81) would be 3.4e-4.
+    np.testing.assert_allclose(
+        np.linalg.norm(ours, axis=1), np.linalg.norm(theirs, axis=1), rtol=1e-4
+    )

@@ -31,7 +31,7 @@ from strapcal.models import ACC_PARAMS, GYR_PARAMS
 from strapcal.protocols.model import Protocol
 from strapcal.schemas import ACC, AXES, GYR
 from strapcal.segment.select import usable_segments
-from strapcal.sensors import SensorModel
+from strapcal.sensors import SensorModel, nominal_conversion
 
 __all__ = [
     "ROTATION_METHODS",
@@ -48,7 +48,6 @@ __all__ = [
     "gravity_reference",
     "gyr_triad",
     "handheld",
-    "nominal_conversion",
     "norm_residual_keep",
     "rotation_method",
     "segment_means",
@@ -60,18 +59,6 @@ TRIAD_METHODS = ("triad_lm", "paper_one_step")
 ROTATION_METHODS = ("handheld", "ferraris")
 
 # --------------------------------------------------------------------------- conversions
-
-
-def nominal_conversion(model: SensorModel, sensor: Sensor) -> Conversion:
-    """The datasheet conversion of ``model`` for ``sensor``."""
-    conv = model.acc if sensor == "acc" else model.gyr
-    return Conversion.of(
-        sensor,
-        offset=conv.offset,
-        scale=conv.scale,
-        raw_unit=conv.raw_unit,
-        source=f"nominal {model.name}",
-    )
 
 
 def axis_conversion(
@@ -169,6 +156,30 @@ def data_gyr_rest(samples: pl.DataFrame, static: pl.DataFrame, *, raw_unit: str)
     rest = np.median(xg[idx], axis=0)
     return Conversion.of(
         "gyr", offset=rest, scale=1.0, raw_unit=raw_unit, source="data: rest level of the poses"
+    )
+
+
+def refined_conversion(result: SensorResult, *, source: str) -> Conversion:
+    """The per-axis conversion that absorbs a fit's per-axis bias and scale perturbation.
+
+    With ``F_o = u (x - o) / s`` (``u`` = g0 for the accelerometer, 1 for the gyro) the fitted
+    bias ``b`` and scale ``dS`` of Eq. (14)/(15) move the conversion to ``o' = o - b s / u``,
+    ``s' = s (1 + dS)``; a fit relative to ``(o', s')`` has ``b = dS = 0`` (to first order in the
+    misalignments), the rest unchanged. This is how a provisional conversion made from the data
+    becomes the one the stated parameters perturb.
+    """
+    from strapcal.models import G0
+
+    conv = result.conversion
+    unit = G0 if result.sensor == "acc" else 1.0
+    vec = result.vector
+    b, ds = (vec[3:6], vec[6:9]) if result.sensor == "acc" else (vec[6:9], vec[9:12])
+    return Conversion.of(
+        result.sensor,
+        offset=conv.offset_array - b * conv.scale_array / unit,
+        scale=conv.scale_array * (1.0 + ds),
+        raw_unit=conv.raw_unit,
+        source=source,
     )
 
 
@@ -392,21 +403,25 @@ def ferraris(
     segments: pl.DataFrame,
     protocol: Protocol,
     *,
-    acc_conversion: Conversion,
-    gyr_conversion: Conversion,
+    acc_conversion: Conversion | None,
+    gyr_conversion: Conversion | None,
     site: Site,
     sample_rate_hz: float,
     angle_tol: float = 0.1,
+    raw_units: tuple[str, str] = ("counts", "counts"),
     what: str = "ferraris",
 ) -> tuple[SensorResult, SensorResult]:
     """Both triads from six poses and three known-angle rotations (Ferraris et al.).
 
     ``samples`` are the session's samples in time order (the segments' ``i_start``/``i_end``
-    index them).
+    index them). A ``None`` conversion (raw counts of an unknown sensor) comes from the data:
+    a provisional one (accelerometer: offset the mean of the six poses, scale half the up/down
+    difference of each axis; gyro: the rest level and each turn's integral about its axis over the
+    known angle, so the protocol's turning direction fixes each axis's polarity) is refined by a first
+    closed-form fit (:func:`refined_conversion`), and the fit is made again relative to it.
     """
-    from strapcal.fit.ferraris import FERRARIS_POSES, FERRARIS_ROTATIONS, fit_ferraris
+    from strapcal.fit.ferraris import FERRARIS_POSES
     from strapcal.fit.ferraris import ferraris_sections as sections_of
-    from strapcal.models import acc_forward
 
     accepted = segments.filter(pl.col("rejected").is_null()).sort("t_start")
     sections, angle, missing = sections_of(accepted, protocol)
@@ -415,6 +430,56 @@ def ferraris(
             f"{what}: no accepted segment for the Ferraris step {missing[0]!r} "
             f"({len(sections)} of 9 found); check the recording follows the protocol's order"
         )
+    kw: dict[str, Any] = {
+        "site": site, "sample_rate_hz": sample_rate_hz, "angle_tol": angle_tol, "what": what
+    }  # fmt: skip
+    if acc_conversion is not None and gyr_conversion is not None:
+        return _ferraris_fit(
+            samples, accepted, sections, angle, acc_conversion, gyr_conversion, **kw
+        )
+    xa, xg = _raw(samples, "acc"), _raw(samples, "gyr")
+    poses = {k: xa[slice(*sections[k])].mean(axis=0) for k in FERRARIS_POSES}
+    rest = np.median(np.vstack([xg[slice(*sections[k])] for k in FERRARIS_POSES]), axis=0)
+    acc_p = acc_conversion or Conversion.of(
+        "acc",
+        offset=np.mean(list(poses.values()), axis=0),
+        scale=[(poses[f"{a}_p"][j] - poses[f"{a}_a"][j]) / 2.0 for j, a in enumerate(AXES)],
+        raw_unit=raw_units[0],
+        source="provisional",
+    )
+    # each turn integrated in raw units against its known angle: raw units per deg/s of its axis
+    # (signed: with no model, the protocol's turning direction fixes each axis's polarity)
+    scale = [
+        float((xg[slice(*sections[f"{a}_rot"]), j] - rest[j]).sum() / sample_rate_hz / angle)
+        for j, a in enumerate(AXES)
+    ]
+    gyr_p = gyr_conversion or Conversion.of(
+        "gyr", offset=rest, scale=scale, raw_unit=raw_units[1], source="provisional"
+    )
+    a0, g0 = _ferraris_fit(samples, accepted, sections, angle, acc_p, gyr_p, **kw)
+    acc_c = acc_conversion or refined_conversion(a0, source="data: the six Ferraris poses")
+    gyr_c = gyr_conversion or refined_conversion(
+        g0, source="data: rest level and the three known turns"
+    )
+    return _ferraris_fit(samples, accepted, sections, angle, acc_c, gyr_c, **kw)
+
+
+def _ferraris_fit(
+    samples: pl.DataFrame,
+    accepted: pl.DataFrame,
+    sections: dict[str, tuple[int, int]],
+    angle: float,
+    acc_conversion: Conversion,
+    gyr_conversion: Conversion,
+    *,
+    site: Site,
+    sample_rate_hz: float,
+    angle_tol: float,
+    what: str,
+) -> tuple[SensorResult, SensorResult]:
+    from strapcal.fit.ferraris import FERRARIS_POSES, FERRARIS_ROTATIONS, fit_ferraris
+    from strapcal.models import acc_forward
+
     f_o = acc_conversion.to_physical(_raw(samples, "acc"))  # Eq. (10)
     w_o = gyr_conversion.to_physical(_raw(samples, "gyr"))  # Eq. (17)
     try:
@@ -560,12 +625,9 @@ def handheld(
             gyr_conversion = rest
             fit = first
         else:
-            scale = np.array([1.0 + float(first.gyr_vector[9 + j]) for j in range(3)])
-            gyr_conversion = Conversion.of(
-                "gyr",
-                offset=rest.offset,
-                scale=scale,
-                raw_unit=raw_units[1],
+            _, provisional = _handheld_results(first, static, acc_conversion, rest, what)
+            gyr_conversion = refined_conversion(
+                provisional,
                 source=f"data: rest level and scale from {first.n_motions} rotations",
             )
             fit = run(gyr_conversion, unit_known=True)
@@ -707,7 +769,7 @@ def calibrate_session(
     ``method`` defaults to the protocol's rotation method (``ferraris``/``handheld``) or
     ``triad_lm``. ``rate_segments`` are rate plateaus of a separate rate-table recording (already
     detected) for the gyro triad. ``None`` conversions come from the data (the gyro's only with
-    the hand-held method). With ``require_gyro=False`` a hand-held recording whose rotations
+    the hand-held and Ferraris methods). With ``require_gyro=False`` a hand-held recording whose rotations
     cannot determine the gyro still gives the accelerometer, with ``gyro_reason`` set.
     """
     label = what or "calibrate"
@@ -749,16 +811,6 @@ def calibrate_session(
         return SessionCalibration(
             results=results, method=method, conversions=convs, gyro_reason=reason
         )
-    if acc_conversion is None:
-        acc_conversion = _data_acc(
-            usable_segments(segments, "static"), raw_unit=acc_raw_unit, site=site, what=label
-        )
-    if gyr_conversion is None:
-        raise FitError(
-            f"{label}: gyro raw unit {gyr_raw_unit!r} has no declared conversion; only the "
-            "hand-held method derives it from the data: declare a sensor model (--sensor-model)"
-        )
-    convs = {"acc": acc_conversion, "gyr": gyr_conversion}
     if method == "ferraris":
         a, g = ferraris(
             samples,
@@ -768,10 +820,23 @@ def calibrate_session(
             gyr_conversion=gyr_conversion,
             site=site,
             sample_rate_hz=sample_rate_hz,
+            raw_units=(acc_raw_unit, gyr_raw_unit),
             what=label,
         )
         results = {("acc", "ferraris"): a, ("gyr", "ferraris"): g}
+        convs = {"acc": a.conversion, "gyr": g.conversion}
         return SessionCalibration(results=results, method=method, conversions=convs)
+    if acc_conversion is None:
+        acc_conversion = _data_acc(
+            usable_segments(segments, "static"), raw_unit=acc_raw_unit, site=site, what=label
+        )
+    if gyr_conversion is None:
+        raise FitError(
+            f"{label}: gyro raw unit {gyr_raw_unit!r} has no declared conversion; only the "
+            "hand-held and Ferraris methods derive it from the data: declare a sensor model "
+            "(--sensor-model)"
+        )
+    convs = {"acc": acc_conversion, "gyr": gyr_conversion}
     accs = acc_triad(segments, conversion=acc_conversion, site=site, what=label)
     for o in accs:
         results[("acc", o.result.method)] = o.result

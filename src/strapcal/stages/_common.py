@@ -21,7 +21,7 @@ from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext
 from strapcal.schemas import ACC, GYR, SEGMENTS, SESSIONS
 from strapcal.segment.select import usable_segments
-from strapcal.sensors import SENSOR_MODELS, SensorModel, get_sensor_model
+from strapcal.sensors import SensorModel, session_sensor_model
 
 __all__ = [
     "ConvertedMeans",
@@ -78,9 +78,9 @@ def optional_table(ctx: StageContext, role: str) -> pl.DataFrame | None:
 
 
 def session_model(session_row: dict[str, Any]) -> SensorModel | None:
-    """The sensor model a SESSIONS row declares (``None``: raw counts, conversion from the data)."""
-    name = session_row.get("sensor_model")
-    return get_sensor_model(str(name)) if name in SENSOR_MODELS else None
+    """The sensor model a SESSIONS row declares (:func:`strapcal.sensors.session_sensor_model`;
+    ``None``: an SI unit's exact conversion, else the conversion from the data)."""
+    return session_sensor_model(session_row)
 
 
 def session_conversion_of(
@@ -182,6 +182,7 @@ def example_sessions(rows: Sequence[dict[str, Any]]) -> pl.DataFrame:
         "session": "s1",
         "date": "2026-12-12",
         "sensor_model": "si",
+        "sensor_model_yaml": None,
         "acc_raw_unit": "m/s^2",
         "gyr_raw_unit": "deg/s",
         "sample_rate_hz": 100.0,

@@ -25,7 +25,7 @@ from strapcal.fit.axis import COEFFICIENT_COLUMNS, POINTS, fit_axes
 from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
-from strapcal.sensors import SENSOR_MODELS
+from strapcal.sensors import session_sensor_model
 from strapcal.stages._common import concat_or_empty, example_sessions
 
 __all__ = ["EXAMPLES", "AxisFitParams", "fit_axis"]
@@ -103,7 +103,7 @@ def fit_axis(ctx: StageContext, params: AxisFitParams) -> dict[str, pl.DataFrame
         unit, session = row["unit"], row["session"]
         ids = {session, row["protocol"]}
         seg = segments.filter((pl.col("unit") == unit) & (pl.col("session") == session))
-        model = SENSOR_MODELS.get(row["sensor_model"] or "")
+        model = session_sensor_model(row)
         for sensor, wanted in (("acc", params.acc_sessions), ("gyr", params.gyr_sessions)):
             if not ids.intersection(wanted):
                 continue
