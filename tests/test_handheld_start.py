@@ -160,6 +160,16 @@ def test_reference_fit_matches_the_simulator_truth(session, fits) -> None:
     z = (fit.gyr_vector - _truth_gyr(session["truth"], sf, braw)) / se
     assert np.all(np.abs(z) < 5), dict(zip(GYR_PARAMS, z.round(2), strict=True))
     assert fit.residual_rms_deg < 0.05
+    acc_truth = equivalent_triad(
+        session["truth"],
+        acc_sf=(ACC_PER_MS2 * G0,) * 3,  # the nominal conversion f_o = (x - 32768) / 414
+        acc_braw=(OFFSET,) * 3,
+        gyr_sf=(sf,) * 3,
+        gyr_braw=(OFFSET,) * 3,
+    )[0]
+    names = fit.acc.names[:9]
+    z_a = [(fit.acc.params[n] - acc_truth[i]) / fit.acc.se[n] for i, n in enumerate(names)]
+    assert np.all(np.abs(z_a) < 5), dict(zip(names, np.round(z_a, 2), strict=True))
 
 
 @pytest.mark.parametrize("c", STARTS[1:])
