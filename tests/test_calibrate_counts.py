@@ -229,3 +229,14 @@ def test_real_ferraris_counts_with_no_prior_match_imucal():
     np.testing.assert_allclose(
         np.linalg.norm(ours, axis=1), np.linalg.norm(theirs, axis=1), rtol=1e-4
     )
+
+
+def test_python_api_is_the_command(recording):
+    import strapcal.api as api
+
+    data, proto, _ = recording
+    doc = api.calibrate_file(
+        data, protocol=str(proto), raw_units={"acc": "counts", "gyr": "counts"}
+    ).document()
+    cli = json.loads(_run(data, "--protocol", proto, *COUNTS, "--json").stdout)
+    assert json.loads(json.dumps(doc)) == cli

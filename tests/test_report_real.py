@@ -129,7 +129,7 @@ def test_certificate_of_the_real_recording_without_fits(
         r = allan_deviation(channel=ch, values=y, rate_hz=RATE, gyro=ch.startswith("gyr"))
         assert f'<td class="ax">{ch}</td><td class="num" title="' in text
         assert f"{r.random_walk:.4g} " in text
-    assert "raw unit deg/s" in text and "raw unit m/s^2" in text
+    assert "nominal si" in text  # the conversion the session declares (its sensor model)
     assert (
         "No temperature model: no temperature model is part of this pipeline (the recording" in text
     )

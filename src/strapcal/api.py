@@ -37,6 +37,7 @@ from strapcal.pipeline.store import STATE_DIR, TMP_PREFIX, read_parquet_bytes, s
 __all__ = [
     "DiffRow",
     "apply",
+    "calibrate_file",
     "GcReport",
     "InstanceStatus",
     "Pipeline",
@@ -425,3 +426,29 @@ def apply(
         gyr_raw_unit=gyr_raw_unit,
         sensor_model=sensor_model,
     )
+
+
+def calibrate_file(file: str | os.PathLike[str], *, protocol: str, **options: Any) -> Any:
+    """Calibrate one recording file, no project needed: what ``strapcal calibrate`` runs.
+
+    The same readers as ``strapcal import``, the segment rule of the ``segment.detect`` stage and
+    the fits of the fit stages (:mod:`strapcal.calibration.core`), so a project and this call
+    give the same coefficients for the same recording. ``options`` are those of
+    :func:`strapcal.calibration.file.calibrate_file` (``fmt``, ``gyro_file``, ``sections``,
+    ``rate_file``, ``sensor_model``, ``raw_units``, ``sample_rate_hz``, ``site``, ``method``,
+    ``require_gyro``, ...).
+
+    Returns
+    -------
+    strapcal.calibration.file.FileCalibration
+        ``.calibration`` (the SensorResult of every fit), ``.segments`` and ``.document()``
+        (the JSON of ``strapcal calibrate --json``).
+
+    Raises
+    ------
+    StrapcalError
+        A one-line reason; a failed or non-converged fit is never returned.
+    """
+    from strapcal.calibration.file import calibrate_file as _calibrate_file
+
+    return _calibrate_file(Path(file), protocol=protocol, **options)

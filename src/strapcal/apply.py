@@ -21,8 +21,9 @@ import polars as pl
 from numpy.typing import NDArray
 
 from strapcal.calfile import Calibration, SensorCalibration
+from strapcal.calibration.conversion import Conversion
 from strapcal.errors import InputError
-from strapcal.models import G0, acc_forward, gyr_forward
+from strapcal.models import acc_forward, gyr_forward
 from strapcal.schemas import ACC, GYR
 
 __all__ = ["apply_calibration", "temperature_correction"]
@@ -53,6 +54,12 @@ def _raw(samples: pl.DataFrame, cols: tuple[str, ...]) -> Array:
         raise InputError(f"samples: missing column {missing[0]!r} (need {', '.join(cols)})")
     x = samples.select(cols).to_numpy().astype(np.float64)
     return x
+
+
+def _conversion(s: SensorCalibration) -> Conversion:
+    return Conversion.of(
+        s.sensor, offset=s.offset, scale=s.scale, raw_unit=s.raw_unit, source="calibration file"
+    )
 
 
 def apply_calibration(
@@ -108,12 +115,12 @@ def apply_calibration(
     temp = samples["temp_c"].to_numpy().astype(np.float64) if "temp_c" in samples.columns else None
     acc, gyr = temperature_correction(cal, temp_c=temp)
     xa = _raw(samples, ACC)
-    f_o = G0 * (xa - np.array(acc.offset)) / np.array(acc.scale)  # Eq. (10)
+    f_o = _conversion(acc).to_physical(xa)  # Eq. (10)
     f_p = acc_forward(acc.vector(), f_o) @ acc.matrix_or_default().T  # Eq. (14)
     out = {c: f_p[:, i] for i, c in enumerate(ACC)}
     if gyr is not None:
         xg = _raw(samples, GYR)
-        w_o = (xg - np.array(gyr.offset)) / np.array(gyr.scale)  # Eq. (17)
+        w_o = _conversion(gyr).to_physical(xg)  # Eq. (17)
         w_o = w_o - f_p @ gyr.matrix_or_default().T  # g-sensitivity
         w_p = gyr_forward(gyr.vector(), w_o)  # Eq. (15)
         out.update({c: w_p[:, i] for i, c in enumerate(GYR)})

@@ -22,12 +22,23 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import polars as pl
 from numpy.typing import ArrayLike, NDArray
 
 from strapcal.errors import ConfigError
 from strapcal.models import G0
+from strapcal.schemas import AXES
+from strapcal.sensors import SensorModel, nominal_conversion
 
-__all__ = ["ACC_SI", "GYR_SI", "Conversion", "Sensor", "si_conversion"]
+__all__ = [
+    "ACC_SI",
+    "GYR_SI",
+    "Conversion",
+    "Sensor",
+    "axis_conversion",
+    "session_conversions",
+    "si_conversion",
+]
 
 Array = NDArray[np.float64]
 Sensor = Literal["acc", "gyr"]
@@ -136,5 +147,55 @@ def si_conversion(sensor: Sensor, raw_unit: str) -> Conversion | None:
     if raw_unit not in table:
         return None
     return Conversion.of(
-        sensor, offset=0.0, scale=table[raw_unit], raw_unit=raw_unit, source=f"unit {raw_unit}"
+        sensor, offset=0.0, scale=table[raw_unit], raw_unit=raw_unit, source=f"raw unit {raw_unit}"
     )
+
+
+def axis_conversion(
+    sensor: Sensor, axis: pl.DataFrame | None, session: str, raw_unit: str
+) -> Conversion | None:
+    """The ``fit.axis`` (``axis_linear``) conversion of ``session``, else of the first axis
+    session, else ``None``."""
+    if axis is None or axis.height == 0:
+        return None
+    rows = axis.filter((pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear"))
+    same = rows.filter(pl.col("session") == session)
+    rows = same if same.height else rows
+    if rows.height == 0:
+        return None
+    first = rows["session"].sort()[0]
+    rows = rows.filter(pl.col("session") == first)
+    vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
+    try:
+        scale = np.array([vals[f"S_f_{a}"] for a in AXES], dtype=np.float64)
+        offset = np.array([vals[f"b_raw_{a}"] for a in AXES], dtype=np.float64)
+    except (KeyError, TypeError):
+        return None
+    if scale.size != 3 or not np.all(np.isfinite(scale)) or np.any(scale == 0):
+        return None
+    return Conversion.of(
+        sensor, offset=offset, scale=scale, raw_unit=raw_unit, source=f"fit.axis ({first})"
+    )
+
+
+def session_conversions(
+    *,
+    model: SensorModel | None,
+    acc_raw_unit: str,
+    gyr_raw_unit: str,
+    session: str = "",
+    axis: pl.DataFrame | None = None,
+) -> tuple[Conversion | None, Conversion | None]:
+    """The conversions of a session's accelerometer and gyro: its own (or the first) per-axis
+    fit, else the sensor model's nominal one, else the exact one of an SI unit; ``None`` where
+    none is declared (raw counts of an unknown sensor: the conversion comes from the data)."""
+    out: list[Conversion | None] = []
+    for sensor, unit in (("acc", acc_raw_unit), ("gyr", gyr_raw_unit)):
+        s: Sensor = "acc" if sensor == "acc" else "gyr"
+        conv = axis_conversion(s, axis, session, unit)
+        if conv is None and model is not None:
+            conv = nominal_conversion(model, s)
+        if conv is None:
+            conv = si_conversion(s, unit)
+        out.append(conv)
+    return out[0], out[1]

@@ -22,7 +22,12 @@ import numpy as np
 import polars as pl
 from numpy.typing import NDArray
 
-from strapcal.calibration.conversion import Conversion, Sensor, si_conversion
+from strapcal.calibration.conversion import (
+    Conversion,
+    Sensor,
+    axis_conversion,
+    session_conversions,
+)
 from strapcal.calibration.result import Residuals, SensorResult
 from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError, FitError
@@ -31,7 +36,7 @@ from strapcal.models import ACC_PARAMS, GYR_PARAMS
 from strapcal.protocols.model import Protocol
 from strapcal.schemas import ACC, AXES, GYR
 from strapcal.segment.select import usable_segments
-from strapcal.sensors import SensorModel, nominal_conversion
+from strapcal.sensors import SensorModel
 
 __all__ = [
     "ROTATION_METHODS",
@@ -59,56 +64,6 @@ TRIAD_METHODS = ("triad_lm", "paper_one_step")
 ROTATION_METHODS = ("handheld", "ferraris")
 
 # --------------------------------------------------------------------------- conversions
-
-
-def axis_conversion(
-    sensor: Sensor, axis: pl.DataFrame | None, session: str, raw_unit: str
-) -> Conversion | None:
-    """The ``fit.axis`` (``axis_linear``) conversion of ``session``, else of the first axis
-    session, else ``None``."""
-    if axis is None or axis.height == 0:
-        return None
-    rows = axis.filter((pl.col("sensor") == sensor) & (pl.col("method") == "axis_linear"))
-    same = rows.filter(pl.col("session") == session)
-    rows = same if same.height else rows
-    if rows.height == 0:
-        return None
-    first = rows["session"].sort()[0]
-    rows = rows.filter(pl.col("session") == first)
-    vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
-    try:
-        scale = np.array([vals[f"S_f_{a}"] for a in AXES], dtype=np.float64)
-        offset = np.array([vals[f"b_raw_{a}"] for a in AXES], dtype=np.float64)
-    except (KeyError, TypeError):
-        return None
-    if scale.size != 3 or not np.all(np.isfinite(scale)) or np.any(scale == 0):
-        return None
-    return Conversion.of(
-        sensor, offset=offset, scale=scale, raw_unit=raw_unit, source=f"fit.axis ({first})"
-    )
-
-
-def session_conversions(
-    *,
-    model: SensorModel | None,
-    acc_raw_unit: str,
-    gyr_raw_unit: str,
-    session: str = "",
-    axis: pl.DataFrame | None = None,
-) -> tuple[Conversion | None, Conversion | None]:
-    """The conversions of a session's accelerometer and gyro: its own (or the first) per-axis
-    fit, else the sensor model's nominal one, else the exact one of an SI unit; ``None`` where
-    none is declared (raw counts of an unknown sensor: the conversion comes from the data)."""
-    out: list[Conversion | None] = []
-    for sensor, unit in (("acc", acc_raw_unit), ("gyr", gyr_raw_unit)):
-        s: Sensor = "acc" if sensor == "acc" else "gyr"
-        conv = axis_conversion(s, axis, session, unit)
-        if conv is None and model is not None:
-            conv = nominal_conversion(model, s)
-        if conv is None:
-            conv = si_conversion(s, unit)
-        out.append(conv)
-    return out[0], out[1]
 
 
 def data_acc_conversion(raw_means: Array, *, raw_unit: str, site: Site) -> Conversion:

@@ -17,7 +17,6 @@ and every user string is escaped by the template engine (autoescape) or by the f
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -25,7 +24,7 @@ import numpy as np
 import polars as pl
 from markupsafe import Markup
 
-from strapcal.models import ACC_PARAMS, ACC_UOM, G0, GYR_PARAMS, GYR_UOM
+from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM
 from strapcal.report._common import (
     COEFFICIENT_ROLES,
     InputState,
@@ -590,36 +589,22 @@ def _thermal(
 # ---------------------------------------------------------------- noise
 
 
-def _scale(
-    co: _Coef, *, session: str, sensor: str, axis: str, raw_unit: str, sensor_model: str
-) -> tuple[float | None, str]:
-    """Factor from raw units to m/s^2 (acc) or deg/s (gyr), and where it came from."""
-    sf = co.value(session, sensor, "axis_linear", f"S_f_{axis}")
-    if sf is None:
-        others = [
-            k for k in co.rows if k[1] == sensor and k[2] == "axis_linear" and k[3] == f"S_f_{axis}"
-        ]
-        for k in sorted(others):
-            sf = co.value(*k)
-            if sf is not None:
-                break
-    if sf:
-        return (G0 / sf if sensor == "acc" else 1.0 / sf), "per-axis fit (axis_linear S_f)"
-    si = {"m/s^2": 1.0, "g": G0} if sensor == "acc" else {"deg/s": 1.0, "rad/s": 180.0 / math.pi}
-    if raw_unit in si:
-        return si[raw_unit], f"raw unit {raw_unit}"
-    try:
-        from strapcal.sensors import get_sensor_model
+def _conversions(
+    meta: Mapping[str, Any], session: str, axis: pl.DataFrame | None
+) -> dict[str, Any]:
+    """The conversions of ``session`` (:func:`strapcal.calibration.core.session_conversions`:
+    its per-axis fit, else the sensor model, else the SI unit; ``None`` where none is declared)."""
+    from strapcal.calibration.conversion import session_conversions
+    from strapcal.sensors import session_sensor_model
 
-        model = get_sensor_model(sensor_model)
-    except Exception:  # unknown model: no nominal conversion
-        return None, f"no conversion for raw unit {raw_unit} of sensor model {sensor_model}"
-    conv = model.acc if sensor == "acc" else model.gyr
-    if conv.raw_unit != raw_unit or not conv.scale:
-        return None, f"no conversion for raw unit {raw_unit}"
-    return (G0 / conv.scale if sensor == "acc" else 1.0 / conv.scale), (
-        f"nominal {sensor_model} datasheet scale"
+    acc, gyr = session_conversions(
+        model=session_sensor_model(meta),
+        acc_raw_unit=str(meta.get("acc_raw_unit") or ""),
+        gyr_raw_unit=str(meta.get("gyr_raw_unit") or ""),
+        session=session,
+        axis=axis,
     )
+    return {"acc": acc, "gyr": gyr}
 
 
 def _noise(
@@ -666,16 +651,15 @@ def _noise(
     results = []
     series: dict[str, list[Series]] = {"acc": [], "gyr": []}
     notes = []
+    convs = _conversions(meta, session, frames.get("axis_coefficients"))
     for k, ch in enumerate((*[f"acc_{a}" for a in _XYZ], *[f"gyr_{a}" for a in _XYZ])):
         sensor, axis = ch.split("_")
-        raw_unit = meta.get(f"{sensor}_raw_unit") or ""
-        factor, how = _scale(
-            co,
-            session=session,
-            sensor=sensor,
-            axis=axis,
-            raw_unit=raw_unit,
-            sensor_model=meta.get("sensor_model") or "",
+        conv = convs[sensor]
+        factor = None if conv is None else float(conv.factor[_XYZ.index(axis)])
+        how = (
+            f"no conversion for raw unit {meta.get(f'{sensor}_raw_unit')}"
+            if conv is None
+            else conv.source
         )
         y = part[ch].to_numpy()
         if factor is None or not np.all(np.isfinite(y)) or y.size < 16:
