@@ -507,6 +507,7 @@ def test_stages_command_lists_every_registered_stage_with_its_params() -> None:
     assert params["sessions"] == ["eighteen_position"] and one["outputs"] == [
         "coefficients",
         "residuals",
+        "covariance",
     ]
     bad = cli(None, "stages", "fit.acc_trad")
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [

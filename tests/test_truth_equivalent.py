@@ -310,8 +310,8 @@ def test_the_conversion_and_gauge_are_the_ones_the_fits_used(
         # without axis rows: the nominal conversion of the session's sensor model
         conv = model.acc if sensor == "acc" else model.gyr
         offset, scale, source = session_conversion(sensor, row, None)  # type: ignore[arg-type]
-        np.testing.assert_array_equal(offset, np.full(3, conv.offset))
-        np.testing.assert_array_equal(scale, np.full(3, conv.scale))
+        np.testing.assert_array_equal(offset, conv.offsets)
+        np.testing.assert_array_equal(scale, conv.scales)
         assert source == f"nominal {model.name}"
     triad = noisy["basis"].filter(pl.col("kind") == "triad").sort("sensor")
     assert triad["conversion"].to_list() == [

@@ -648,7 +648,7 @@ def _handheld_results(
             kind="gravity_direction_deg",
             rms_before=None,
             rms_after=fit.residual_rms_deg,
-            chi2_reduced=None,
+            chi2_reduced=fit.chi2_reduced,
             rank=fit.rank,
             condition_number=fit.condition,
             n_iter=fit.n_iter,

@@ -456,10 +456,10 @@ def _conversions(
                 )
         a, g = sensor_model.acc, sensor_model.gyr
         return _Conversion(
-            _three(a.offset),
-            _three(a.scale),
-            _three(g.offset),
-            _three(g.scale),
+            _three(a.offsets),
+            _three(a.scales),
+            _three(g.offsets),
+            _three(g.scales),
             (a.rail_low, a.rail_high),
             (g.rail_low, g.rail_high),
             "sensor_model",

@@ -20,9 +20,9 @@ from typing import Any
 
 import polars as pl
 
+from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError
 from strapcal.fit.axis import COEFFICIENT_COLUMNS, POINTS, fit_axes
-from strapcal.models import G0
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
 from strapcal.sensors import session_sensor_model
@@ -42,12 +42,16 @@ class AxisFitParams:
     gyr_sessions
         Session ids or protocol names whose rate plateaus give gyro fits.
     g_local
-        Local gravity, m/s^2.
+        Local gravity, m/s^2 (default ``g0``; :class:`strapcal.calibration.Site`).
     """
 
     acc_sessions: tuple[str, ...] = ("paper_tilt_sweep",)
     gyr_sessions: tuple[str, ...] = ("paper_rate_table",)
-    g_local: float = G0
+    g_local: float | None = None
+
+    def site(self) -> Site:
+        """The calibration site (:class:`strapcal.calibration.Site`; ``g0`` unless given)."""
+        return Site.declared(gravity=self.g_local, where="fit.axis: params.g_local")
 
     def __post_init__(self) -> None:
         for name in ("acc_sessions", "gyr_sessions"):
@@ -57,9 +61,7 @@ class AxisFitParams:
                     f"fit.axis: params.{name} must be a list of session ids, got {value!r}"
                 )
             object.__setattr__(self, name, tuple(value))
-        g = self.g_local
-        if isinstance(g, bool) or not isinstance(g, int | float) or not math.isfinite(g) or g <= 0:
-            raise ConfigError(f"fit.axis: params.g_local must be a positive number, got {g!r}")
+        self.site()
 
 
 @stage(
@@ -116,7 +118,7 @@ def fit_axis(ctx: StageContext, params: AxisFitParams) -> dict[str, pl.DataFrame
             res = fit_axes(
                 seg,
                 sensor=sensor,  # type: ignore[arg-type]
-                g_local=params.g_local,
+                g_local=params.site().gravity,
                 raw_unit=row[f"{sensor}_raw_unit"],
                 full_scale=full_scale,
             )

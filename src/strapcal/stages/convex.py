@@ -23,9 +23,10 @@ from typing import Any
 
 import polars as pl
 
+from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError
 from strapcal.fit.convex import CONSTRAINTS
-from strapcal.models import ACC_PARAMS, G0
+from strapcal.models import ACC_PARAMS
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
 from strapcal.stages._common import (
@@ -71,11 +72,16 @@ class AccConvexParams:
     default_bounds: bool = True
     huber_delta: float = 2.0
     l1_weight: float = 2.0
-    g_local: float = G0
+    g_local: float | None = None
+
+    def site(self) -> Site:
+        """The calibration site (:class:`strapcal.calibration.Site`; ``g0`` unless given)."""
+        return Site.declared(gravity=self.g_local, where="fit.acc_convex: params.g_local")
 
     def __post_init__(self) -> None:
         from strapcal.fit.convex import DEFAULT_ACC_BOUNDS, check_bounds
 
+        self.site()
         if (
             isinstance(self.methods, str)
             or not self.methods
@@ -153,11 +159,11 @@ def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataF
         fixed: tuple[str, ...] = ()
         for method in params.methods:
             if method == "ellipsoid_init":
-                ell = fit_ellipsoid(x=acc.raw, radius=params.g_local)
+                ell = fit_ellipsoid(x=acc.raw, radius=params.site().gravity)
                 start = ell.start(
                     offset=acc.conversion.offset_array, scale=acc.conversion.scale_array
                 )
-                fit = fit_acc_triad(f_o, sigma=sigma3, g_local=params.g_local, p0=start.p0)
+                fit = fit_acc_triad(f_o, sigma=sigma3, g_local=params.site().gravity, p0=start.p0)
                 coeffs.append(
                     fit.to_coefficients(unit=unit, session=session, temp_c=temp_c).with_columns(
                         pl.lit("ellipsoid_init").alias("method")
@@ -166,7 +172,7 @@ def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataF
                 continue
             cfit = fit_acc_convex(
                 f_o=f_o,
-                g_local=params.g_local,
+                g_local=params.site().gravity,
                 sigma=sig_n,
                 variant=method,  # type: ignore[arg-type]
                 bounds=bounds,
