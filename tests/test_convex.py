@@ -25,6 +25,16 @@ def test_box_without_active_bounds_equals_triad_lm() -> None:
     )
     assert fit.converged and not fit.active
     np.testing.assert_allclose(fit.params, ref.vector, atol=1e-6)
+    # one observability analysis and one misfit rule: the same standard errors, for seeds whose
+    # scatter is under and over the misfit threshold alike
+    for seed in range(1, 9):
+        f_s = _data(seed)
+        r = fit_acc_triad(
+            f_s, sigma=np.full((18, 3), 2e-3), g_local=G, fixed=dict.fromkeys(SNL, 0.0)
+        )
+        c = fit_acc_convex(f_o=f_s, g_local=G, sigma=2e-3, fixed=SNL, bounds={"b_x": (-1.0, 1.0)})
+        se_ref = np.array([r.se[n] or np.nan for n in r.names])
+        np.testing.assert_allclose(c.se[:9], se_ref[:9], rtol=1e-4)
     # and the fit recovers the truth within a few standard errors
     z = np.abs(fit.params[:9] - TRUTH[:9]) / fit.se[:9]
     assert np.all(z < 5)

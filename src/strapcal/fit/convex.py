@@ -47,6 +47,7 @@ import polars as pl
 from numpy.typing import ArrayLike, NDArray
 
 from strapcal.errors import ConfigError, FitError
+from strapcal.fit.observability import RTOL, analyse_jacobian
 from strapcal.fit.residuals import (
     acc_norm_jacobian,
     acc_norm_residual,
@@ -55,6 +56,7 @@ from strapcal.fit.residuals import (
     gyr_vector_jacobian,
     gyr_vector_residual,
 )
+from strapcal.fit.uncertainty import chi2_scale
 from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM
 from strapcal.schemas import COEFFICIENTS
 
@@ -670,7 +672,7 @@ def solve_scp(
     fixed: tuple[str, ...] = (),
     max_iter: int = 60,
     tol: float = 1e-10,
-    rank_tol: float = 1e-7,
+    rank_tol: float = RTOL,
     ideal_jacobian: Array | None = None,
 ) -> dict[str, Any]:
     """Generic sequential convex fit of ``residual(p)`` (see module docstring).
@@ -730,22 +732,16 @@ def solve_scp(
     j0 = (jac_p if ideal_jacobian is None else np.asarray(ideal_jacobian)) * w[:, None]
     if not np.all(np.isfinite(j0)):
         raise FitError("convex fit: non-finite Jacobian at the start point; check the inputs")
-    observable = free.copy()
+    # the one observability rule of every fit (strapcal.fit.observability)
     cols = np.flatnonzero(free)
-    norms = np.linalg.norm(j0[:, cols], axis=0)
-    observable[cols[norms == 0]] = False
-    cols = np.flatnonzero(observable)
-    js = j0[:, cols] / np.linalg.norm(j0[:, cols], axis=0)
-    sv, vt = np.linalg.svd(js, full_matrices=False)[1:]
-    rank = int(np.sum(sv > rank_tol * sv[0])) if sv.size else 0
-    condition = float(sv[0] / sv[-1]) if sv.size and sv[-1] > 0 else math.inf
-    if rank < len(cols):
-        null = vt[rank:].T  # columns span the unobservable combinations
-        weak = np.linalg.norm(null, axis=1) > 0.1
-        for j in cols[weak]:
-            observable[j] = False
+    obs = analyse_jacobian(j0[:, cols], names=[names[j] for j in cols], rtol=rank_tol)
+    rank, condition = obs.rank, obs.condition_number
+    observable = free.copy()
+    weak = [j for j in cols if names[j] in obs.unobservable]
+    observable[weak] = False
+    if weak:
         messages.append(
-            "unobservable: " + ", ".join(names[j] for j in cols[weak]) + " (held at start value)"
+            "unobservable: " + ", ".join(names[j] for j in weak) + " (held at start value)"
         )
     cols = np.flatnonzero(observable)
     k = len(cols)
@@ -985,14 +981,14 @@ def solve_scp(
         ((np.abs(e) > huber_delta) | rejected) if loss == "huber" else np.zeros(n, dtype=bool)
     )
 
-    # standard errors from the inliers, inflated by the reduced chi-square when above one
+    # standard errors from the inliers, inflated by the reduced chi-square where the misfit rule
+    # of strapcal.fit.uncertainty applies
     se = np.full(k_all, np.nan)
     if inner.size:
         keep = ~outliers
         jw = (jacobian(p) * w[:, None])[keep][:, inner]
         ew = e_fin[keep]
-        dof = max(int(keep.sum()) - inner.size, 0)
-        s2 = max(1.0, float(ew @ ew) / dof) if dof > 0 else 1.0
+        _, s2, _ = chi2_scale(ew, inner.size)  # the misfit rule of every fit
         try:
             cov = np.linalg.inv(jw.T @ jw) * s2
             se[inner] = np.sqrt(np.maximum(np.diag(cov), 0.0))
