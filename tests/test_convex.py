@@ -124,3 +124,27 @@ def test_gyro_vector_variant_recovers_rate_table_truth() -> None:
     fit = fit_gyr_convex(w_o=w_o, w_ref=d, sigma=0.01, mode="vector", bounds={"dS_x": (-0.1, 0.1)})
     assert fit.converged and np.all(fit.observable)
     assert np.all(np.abs(fit.params - q) / fit.se < 5)
+
+
+def test_gyro_norm_variant_drops_the_slow_plateaus_the_triad_fit_drops() -> None:
+    """Rest plateaus carry no scale information for the norm residual: both fit frameworks leave
+    them out by the same rule, so adding them changes nothing."""
+    from strapcal.fit.convex import fit_gyr_convex
+    from strapcal.fit.triad import fit_gyr_triad
+    from strapcal.models import gyr_inverse
+
+    q = np.r_[0, 0, 0, 2e-3, -1e-3, 4e-3, 0.5, -0.3, 0.2, 0.02, -0.01, 0.015]
+    d = _eighteen() / G * 100.0
+    rng = np.random.default_rng(np.random.SeedSequence(9))
+    w_o = gyr_inverse(q, d) + rng.normal(scale=0.01, size=d.shape)
+    rest = gyr_inverse(q, np.zeros((4, 3))) + rng.normal(scale=0.01, size=(4, 3))
+    ref = np.linalg.norm(d, axis=1)
+    fast = fit_gyr_convex(w_o=w_o, w_ref=ref, sigma=0.01, mode="norm")
+    both = fit_gyr_convex(
+        w_o=np.vstack([w_o, rest]), w_ref=np.r_[ref, np.zeros(4)], sigma=0.01, mode="norm"
+    )
+    np.testing.assert_allclose(both.params, fast.params, rtol=0, atol=1e-12)
+    tri = fit_gyr_triad(
+        np.vstack([w_o, rest]), sigma=0.01, w_ref=np.vstack([d, np.zeros((4, 3))]), residual="norm"
+    )
+    assert any("below 1 deg/s dropped" in n for n in tri.notes)

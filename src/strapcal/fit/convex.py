@@ -56,6 +56,7 @@ from strapcal.fit.residuals import (
     gyr_vector_jacobian,
     gyr_vector_residual,
 )
+from strapcal.fit.triad import MIN_NORM_RATE_DPS, SNAP_COMPONENT
 from strapcal.fit.uncertainty import chi2_scale
 from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM
 from strapcal.schemas import COEFFICIENTS
@@ -1082,7 +1083,7 @@ def fit_acc_convex(
         raise FitError("convex acc fit: sigma must be positive and finite")
     # structural observability on snapped directions: misalignment-sized components -> 0
     u = f / np.linalg.norm(f, axis=1, keepdims=True)
-    ideal = np.where(np.abs(u) < 0.05, 0.0, u) * float(g_local)
+    ideal = np.where(np.abs(u) < SNAP_COMPONENT, 0.0, u) * float(g_local)
     return _fit_variant(
         sensor="acc",
         names=ACC_PARAMS,
@@ -1128,6 +1129,9 @@ def fit_gyr_convex(
     n_rows = w.shape[0] if mode == "norm" else 3 * w.shape[0]
     sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n_rows,)).copy()
     if mode == "norm":
+        # the triad fits' cut: plateaus too slow to carry scale information leave the norm
+        keep = ref >= MIN_NORM_RATE_DPS
+        w, ref, sig = w[keep], ref[keep], sig[keep]
         res = lambda q: gyr_norm_residual(q, w, ref)  # noqa: E731  Eq. (15)
         jac = lambda q: gyr_norm_jacobian(q, w, ref)  # noqa: E731
     else:

@@ -47,6 +47,7 @@ from strapcal.schemas import COEFFICIENTS
 
 __all__ = [
     "MIN_NORM_RATE_DPS",
+    "SNAP_COMPONENT",
     "norm_residual_keep",
     "ACC_FIX_PRIORITY",
     "GYR_GAUGE",
@@ -67,7 +68,9 @@ GYR_GAUGE = ("phi_xz", "phi_xy", "phi_yx")
 ACC_FIX_PRIORITY = ACC_PARAMS[0:3] + ACC_PARAMS[9:12] + ACC_PARAMS[6:9] + ACC_PARAMS[3:6]
 GYR_FIX_PRIORITY = GYR_GAUGE + ("phi_yz", "phi_zy", "phi_zx") + GYR_PARAMS[9:12] + GYR_PARAMS[6:9]
 
-_SNAP = 0.05  # direction components below this (|angle| < 2.9 deg) are misalignment-sized
+#: Direction components below this (|angle| < 2.9 deg) are misalignment-sized: snapped to zero
+#: for the structural observability analysis of every fit.
+SNAP_COMPONENT = 0.05
 _DISTINCT_DEG = 5.0  # poses closer than this are the same pose
 #: Below this commanded rate (deg/s) a rate plateau carries no scale information for the norm
 #: residual of Eq. (15) (the paper's rest plateaus); such plateaus are left out of it.
@@ -577,7 +580,7 @@ def fit_acc_triad(
         ref = _rows(g_dir, "g_dir")
         ref = ref / np.linalg.norm(ref, axis=1, keepdims=True)
     else:
-        ref = np.where(np.abs(dirs) < _SNAP, 0.0, dirs)
+        ref = np.where(np.abs(dirs) < SNAP_COMPONENT, 0.0, dirs)
         ref = ref / np.linalg.norm(ref, axis=1, keepdims=True)
     _check_geometry(ref, n_free=12 - len(held), what="static pose directions")
     sigma_r = norm_sigma(f, s)  # sigma_r^2 = sum (F_i/|F|)^2 sigma_i^2
