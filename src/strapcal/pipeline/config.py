@@ -347,8 +347,31 @@ def _parse_dep(ref: Any, mark: Mark, where: str) -> tuple[str, str]:
     return stage_name, output
 
 
+def _has_field(cls: type, name: str) -> bool:
+    return dataclasses.is_dataclass(cls) and any(f.name == name for f in dataclasses.fields(cls))
+
+
+def _site_gravity(shared: YMap) -> float | None:
+    """The gravity of ``params.site`` (``{gravity: ...}`` or ``{latitude_deg, height_m}``),
+    validated with a located error; ``None`` when the project declares no site."""
+    if "site" not in shared:
+        return None
+    from strapcal.calibration.site import Site
+
+    value = shared["site"]
+    try:
+        return Site.from_mapping(value, where="params.site").gravity
+    except ConfigError as exc:
+        raise _err(mark_of(shared, "site"), str(exc)) from None
+
+
 def _load_stage(
-    name: str, body: Any, mark: Mark, shared: Mapping[str, Any], name_mark: Mark
+    name: str,
+    body: Any,
+    mark: Mark,
+    shared: Mapping[str, Any],
+    name_mark: Mark,
+    site_gravity: float | None = None,
 ) -> tuple[StageDecl, list[tuple[Dep, Mark]]]:
     where = f"stages.{name}"
     if not isinstance(body, YMap):
@@ -418,6 +441,12 @@ def _load_stage(
     resolved = _substitute(raw_params, shared, mark_of(body, "params"), f"{where}.params")
     if not raw_params:
         resolved.mark = body.mark
+    if (
+        site_gravity is not None
+        and "g_local" not in resolved
+        and _has_field(spec.params, "g_local")
+    ):
+        resolved["g_local"] = site_gravity  # the project's site, declared once (params.site)
     params = build_params(spec.params, resolved, where=f"{where}.params")
     publish: dict[str, str] = {}
     outs = body.get("outs")
@@ -592,6 +621,7 @@ def load_pipeline(root: Path | str) -> Pipeline:
         )
     decls: dict[str, StageDecl] = {}
     dep_marks: dict[str, list[tuple[Dep, Mark]]] = {}
+    site_gravity = _site_gravity(shared)
     for name, body in stages_doc.items():
         if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", name):
             raise _err(
@@ -599,7 +629,12 @@ def load_pipeline(root: Path | str) -> Pipeline:
                 f"stage name {name!r}: use letters, digits, '_' and '-' (no '.' or '@')",
             )
         decls[name], dep_marks[name] = _load_stage(
-            name, body, mark_of(stages_doc, name), shared, mark_of(stages_doc, name, value=False)
+            name,
+            body,
+            mark_of(stages_doc, name),
+            shared,
+            mark_of(stages_doc, name, value=False),
+            site_gravity,
         )
     for name, deps in dep_marks.items():
         for dep, dmark in deps:

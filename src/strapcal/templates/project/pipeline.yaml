@@ -11,7 +11,9 @@ project: my-imus
 # Every folder under datasets/ is a unit.
 units: {glob: "*"}
 
-# Shared values, referenced from stage params as ${params.name}.
+# Shared values, referenced from stage params as ${params.name}. `site` is special: the local
+# gravity every fit calibrates against, declared once ({gravity: 9.8123} or
+# {latitude_deg: 52.1, height_m: 40}; default standard gravity 9.80665).
 params: {}
 
 # Python files (relative to this folder) that register extra stages with @strapcal.pipeline.stage.
