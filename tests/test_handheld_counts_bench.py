@@ -17,7 +17,7 @@ import pytest
 
 from bench_modules import load_benchmark
 from strapcal import protocols
-from strapcal.models import acc_forward, gyr_forward
+from strapcal.models import G0, acc_forward, gyr_forward
 from strapcal.segment.select import usable_segments
 
 hc = load_benchmark("handheld_counts")
@@ -56,7 +56,7 @@ def test_truth_in_fit_coordinates_is_the_true_calibrated_map(work: Path) -> None
     xa = samples.select(["acc_x", "acc_y", "acc_z"]).to_numpy().astype(float)
     xg = samples.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy().astype(float)
     # the true per-axis conversions, Eq. (10) and (17)
-    f_true = acc_forward(np.array(unit.acc_params), 9.80665 * (xa - unit.acc_braw) / unit.acc_sf)
+    f_true = acc_forward(np.array(unit.acc_params), G0 * (xa - unit.acc_braw) / unit.acc_sf)
     w_true = gyr_forward(np.array(unit.gyr_params), (xg - unit.gyr_braw) / unit.gyr_sf)
     f_fit = acc_forward(ta, acc.conversion.to_physical(xa))
     w_fit = gyr_forward(tg, gyr.conversion.to_physical(xg))
