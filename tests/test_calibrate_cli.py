@@ -176,14 +176,21 @@ def test_calibrate_errors_are_one_line(tmp_path):
     _recording(plane, seed=4).write_csv(flat)
     res = _run(flat, "--protocol", flat_protocol, "--json")
     assert res.exit_code != 0 and "coplanar" in res.stderr, res.stderr
-    # counts at three times the nominal scale: every pose drives an axis into the rails
+    # a converter whose rails (+-10000 counts, 0.61 g) every pose drives an axis into
     sat = tmp_path / "sat.csv"
     counts = _recording(_dirs("eighteen_position"), seed=5).with_columns(
-        [(pl.col(f"acc_{a}") / G0 * 16384 * 3).clip(-32768, 32767).round() for a in "xyz"]
+        [(pl.col(f"acc_{a}") / G0 * 16384).clip(-10000, 10000).round() for a in "xyz"]
         + [(pl.col(f"gyr_{a}") * 131).round() for a in "xyz"]
     )
     counts.write_csv(sat)
-    res = _run(sat, "--protocol", "eighteen_position", "--json", "--sensor-model", "mpu6050")
+    narrow = tmp_path / "narrow.yaml"
+    narrow.write_text(
+        "name: narrow\n"
+        "acc: {raw_unit: counts, offset: 0, scale: 16384, rails: {low: -10000, high: 10000}, range_g: 2}\n"
+        "gyr: {raw_unit: counts, offset: 0, scale: 131, range_dps: 250}\n"
+        "temp_range_c: [-40, 85]\n"
+    )
+    res = _run(sat, "--protocol", "eighteen_position", "--json", "--sensor-model", narrow)
     assert res.exit_code != 0 and "saturated" in res.stderr, res.stderr
     bad = tmp_path / "bad.csv"
     pl.DataFrame({"t": [0.0, 0.01], "acc_x": [0.0, 0.0]}).write_csv(bad)

@@ -129,6 +129,19 @@ def test_gyro_not_determinable_leaves_the_accelerometer_and_says_why(recording, 
     res = _run(path, "--protocol", proto, "--sensor-model", model, "--require", "gyr")
     assert res.exit_code != 0, res.output
     assert "saturated" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    # a declared converter width gives the same rails with no model at all
+    res = _run(path, "--protocol", proto, *COUNTS, "--bits", 16, "--unsigned", "--require", "gyr")
+    assert res.exit_code != 0 and "saturated" in res.stderr, res.output
+    # and without any declared rails nothing is called saturated
+    res = _run(path, "--protocol", proto, *COUNTS, "--json")
+    assert "saturated" not in res.stderr
+
+
+def test_data_beyond_the_declared_rails_is_refused(recording):
+    data, proto, _ = recording
+    res = _run(data, "--protocol", proto, *COUNTS, "--bits", 15, "--unsigned")
+    assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1, res.output
+    assert "outside the declared rails [0, 32767]" in res.stderr, res.stderr
 
 
 def test_counts_declared_for_si_data_and_too_few_poses_are_one_line_errors(recording, tmp_path):

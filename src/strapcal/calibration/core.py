@@ -36,7 +36,6 @@ from strapcal.models import ACC_PARAMS, GYR_PARAMS
 from strapcal.protocols.model import Protocol
 from strapcal.schemas import ACC, AXES, GYR
 from strapcal.segment.select import usable_segments
-from strapcal.sensors import SensorModel
 
 __all__ = [
     "ROTATION_METHODS",
@@ -712,7 +711,7 @@ def calibrate_session(
     gyr_conversion: Conversion | None,
     sample_rate_hz: float,
     method: str | None = None,
-    model: SensorModel | None = None,
+    gyr_rails: tuple[float, float] | None = None,
     acc_raw_unit: str = "counts",
     gyr_raw_unit: str = "counts",
     rate_segments: pl.DataFrame | None = None,
@@ -722,7 +721,8 @@ def calibrate_session(
     """Calibrate one recording (see the module docstring).
 
     ``method`` defaults to the protocol's rotation method (``ferraris``/``handheld``) or
-    ``triad_lm``. ``rate_segments`` are rate plateaus of a separate rate-table recording (already
+    ``triad_lm``. ``gyr_rails`` are the gyro's declared rails (a sensor model's, or a declared
+    converter width), against which motions are judged saturated; never guessed. ``rate_segments`` are rate plateaus of a separate rate-table recording (already
     detected) for the gyro triad. ``None`` conversions come from the data (the gyro's only with
     the hand-held and Ferraris methods). With ``require_gyro=False`` a hand-held recording whose rotations
     cannot determine the gyro still gives the accelerometer, with ``gyro_reason`` set.
@@ -743,9 +743,6 @@ def calibrate_session(
         )
     convs: dict[str, Conversion] = {}
     results: dict[tuple[str, str], SensorResult] = {}
-    rails = None
-    if model is not None:
-        rails = (float(np.min(model.gyr.rail_low)), float(np.max(model.gyr.rail_high)))
     if method == "handheld":
         a, g = handheld(
             samples,
@@ -753,7 +750,7 @@ def calibrate_session(
             acc_conversion=acc_conversion,
             gyr_conversion=gyr_conversion,
             site=site,
-            gyr_rails=rails,
+            gyr_rails=gyr_rails,
             require_gyro=require_gyro,
             raw_units=(acc_raw_unit, gyr_raw_unit),
             what=label,

@@ -9,9 +9,10 @@ exposes). It reads through the same readers as ``strapcal import``
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import polars as pl
@@ -171,6 +172,8 @@ def calibrate_file(
     site: Site | None = None,
     method: str | None = None,
     require_gyro: bool = False,
+    bits: int | None = None,
+    signed: bool | None = None,
 ) -> FileCalibration:
     """Calibrate one recording (see the module docstring).
 
@@ -187,6 +190,10 @@ def calibrate_file(
         comes from the data).
     require_gyro
         A recording that cannot calibrate the gyro is an error, not an accelerometer-only result.
+    bits, signed
+        A declared converter width and coding of raw counts without a sensor model: their rails
+        (``[0, 2^bits - 1]`` or ``[-2^(bits-1), 2^(bits-1) - 1]``) are checked and saturation is
+        judged against them. Without them, or a model's rails, nothing is called saturated.
 
     Raises
     ------
@@ -208,6 +215,10 @@ def calibrate_file(
         units = dict(raw_units or {"acc": "m/s^2", "gyr": "deg/s"})
     proto = protocol_of(protocol)
 
+    from strapcal.ingest.readers import model_options
+
+    extra = model_options(sensor_model, raw_units=units, bits=bits, signed=signed)
+
     def read(path: Path, second: Path | None) -> tuple[pl.DataFrame, float]:
         got = read_recording(
             path,
@@ -218,6 +229,7 @@ def calibrate_file(
             sample_rate_hz=sample_rate_hz,
             acc_unit=units["acc"],
             gyr_unit=units["gyr"],
+            extra=extra,
         )
         return got.samples, float(got.sample_rate_hz)
 
@@ -249,7 +261,7 @@ def calibrate_file(
             gyr_conversion=gyr_conv,
             sample_rate_hz=rate,
             method=method,
-            model=sensor_model,
+            gyr_rails=cast(Mapping[str, tuple[float, float]], extra["rails"]).get("gyr"),
             acc_raw_unit=units["acc"],
             gyr_raw_unit=units["gyr"],
             rate_segments=rate_seg,

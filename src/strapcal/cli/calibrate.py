@@ -202,6 +202,17 @@ def register(app: typer.Typer) -> None:
                 "(counts: conversion from the data; default acc=m/s^2,gyr=deg/s).",
             ),
         ] = None,
+        bits: Annotated[
+            int | None,
+            typer.Option("--bits", help="Converter width of raw counts (with --signed/--unsigned)."),
+        ] = None,
+        signed: Annotated[
+            bool | None,
+            typer.Option(
+                "--signed/--unsigned",
+                help="How the counts are coded (with --bits): their rails mark saturation.",
+            ),
+        ] = None,
         sample_rate: Annotated[
             float | None,
             typer.Option("--sample-rate", help="Sample rate, Hz (default: from the time column)."),
@@ -267,6 +278,8 @@ def register(app: typer.Typer) -> None:
                 site=_site(gravity, latitude, height),
                 method=method,
                 require_gyro=_require(require),
+                bits=bits,
+                signed=signed,
             )
         except StrapcalError as exc:
             fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

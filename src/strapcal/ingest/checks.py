@@ -186,13 +186,36 @@ def check_finite(frame: pl.DataFrame, *, columns: Sequence[str], source: str) ->
 def check_rails(
     frame: pl.DataFrame, *, rails: Mapping[str, tuple[float, float]], source: str
 ) -> list[str]:
-    """Count samples at or beyond the output rails, per channel (warnings, not errors).
+    """Count samples at the output rails, per channel (warnings, not errors).
+
+    A sample *beyond* a declared rail cannot come from the sensor: the declaration is wrong, and
+    that is an error naming the channel, the rails and the extreme value.
 
     Parameters
     ----------
     rails
         Channel group (``"acc"``/``"gyr"``) to ``(low, high)`` raw rails.
+
+    Raises
+    ------
+    InputError
+        A sample outside its declared rails.
     """
+    for group, (lo, hi) in rails.items():
+        cols = [c for c in (ACC if group == "acc" else GYR) if c in frame.columns]
+        if not cols or frame.height == 0:
+            continue
+        ext = frame.select(
+            [pl.col(c).min().alias(f"{c}_min") for c in cols]
+            + [pl.col(c).max().alias(f"{c}_max") for c in cols]
+        ).row(0, named=True)
+        for c in cols:
+            if ext[f"{c}_min"] < lo or ext[f"{c}_max"] > hi:
+                raise InputError(
+                    f"{source}: {c} reaches {ext[f'{c}_min']:g}..{ext[f'{c}_max']:g}, outside the "
+                    f"declared rails [{lo:g}, {hi:g}]: the sensor model's rails (or bits/signedness) "
+                    "do not fit this data; fix them"
+                )
     exprs = []
     for group, (lo, hi) in rails.items():
         for c in ACC if group == "acc" else GYR:

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import polars as pl
 
 from strapcal.calibration import core
@@ -28,7 +27,7 @@ from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
-from strapcal.sensors import get_sensor_model
+from strapcal.sensors import declared_rails, get_sensor_model
 from strapcal.stages._common import (
     concat_or_empty,
     select_sessions,
@@ -192,9 +191,7 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         samples, segments, acc_c, gyr_c = _session(ctx, row, from_data=True)
         model = session_model(row)
-        rails = None
-        if model is not None:
-            rails = (float(np.min(model.gyr.rail_low)), float(np.max(model.gyr.rail_high)))
+        rails = declared_rails(model).get("gyr")
         acc, gyr = core.handheld(
             samples,
             segments,
