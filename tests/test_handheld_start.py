@@ -267,8 +267,12 @@ def test_saturated_motions_leave_the_accelerometer_result(session) -> None:
     assert len(fit.dropped) == len(st) - 4
     f = (session["acc"] - OFFSET) / ACC_PER_MS2
     means = np.array([f[a:b].mean(axis=0) for a, b in st])
+    # the pose-mean noise with the correlation time the fit takes from the same poses
+    from strapcal.fit.handheld import _correlation_times
+
+    tau_a, _ = _correlation_times(f, w, np.asarray(st))
     sig = np.array([f[a:b].std(axis=0, ddof=1) / math.sqrt(b - a) for a, b in st])
-    norm_fit = fit_acc_triad(means, sigma=sig, g_local=G0, fixed=SNL)
+    norm_fit = fit_acc_triad(means, sigma=sig * np.sqrt(tau_a), g_local=G0, fixed=SNL)
     np.testing.assert_allclose(fit.acc.vector, norm_fit.vector, rtol=1e-8, atol=1e-12)
     rows = fit.to_coefficients(unit="u", session="s").filter(sensor="gyr")
     assert rows.height == 12 and rows["value"].null_count() == 12

@@ -152,6 +152,23 @@ def integrate_motions(rates_rad: Array, dt: Array) -> tuple[Array, Array]:
     return total, suffix
 
 
+def _correlation_times(fa: Array, wg: Array, iv: NDArray[np.int64]) -> tuple[Array, Array]:
+    """Integrated autocorrelation times (per axis, at least 1) of the accelerometer and gyro
+    noise in the static poses: each pose's samples about its own mean, joined into one series
+    (:func:`strapcal.segment.stats.effective_sample_sizes`, the estimator of the segment
+    table's ``n_eff``)."""
+    from strapcal.segment.stats import effective_sample_sizes
+
+    parts_a = [fa[a:b] - fa[a:b].mean(axis=0) for a, b in iv]
+    parts_g = [wg[a:b] - wg[a:b].mean(axis=0) for a, b in iv]
+    out = []
+    for parts in (parts_a, parts_g):
+        x = np.vstack(parts)
+        n_eff = effective_sample_sizes(x)
+        out.append(np.maximum(x.shape[0] / n_eff, 1.0))
+    return out[0], out[1]
+
+
 def _lower_inv(low: Array) -> Array:
     """Inverse of a lower-triangular matrix by forward substitution.
 
@@ -464,7 +481,10 @@ def fit_handheld(
         * cnt
         / np.maximum(cnt - 1, 1)
     )
-    sig_a = np.sqrt(var / cnt)
+    # correlated noise (band-limited sensors, hand tremor): a mean of n samples has the variance
+    # of n / tau independent ones; tau per axis from the poses pooled (one estimate, not 2 per pose)
+    tau_a, tau_g = _correlation_times(fa, wg, iv)
+    sig_a = np.sqrt(var / cnt * tau_a)
     acc = fit_acc_triad(means, sigma=np.maximum(sig_a, 1e-12), g_local=g_local, fixed=acc_fixed)
     f_p = acc_forward(acc.vector, means)
     u = f_p / np.linalg.norm(f_p, axis=1)[:, None]
@@ -476,7 +496,7 @@ def fit_handheld(
         in_static[a:b] = True
     b_g = -wg[in_static].mean(axis=0)
     sd_g = wg[in_static].std(axis=0, ddof=1)
-    se_b = sd_g / math.sqrt(max(int(in_static.sum()), 1))
+    se_b = sd_g * np.sqrt(tau_g / max(int(in_static.sum()), 1))
 
     # 3. motions between consecutive poses, padded into (K, L, 3)
     starts, stops = iv[:-1, 1], iv[1:, 0]
@@ -562,7 +582,9 @@ def fit_handheld(
     rows_d = slice(n_pose + 3, n_pose + 3 + 2 * kk)
     sig_n = norm_sigma(means, np.maximum(sig_a, 1e-12))
     var_m = np.maximum(sig_a, 1e-12) ** 2  # (k, 3) variances of the pose means
-    var_g = sd_g**2 * _D2R**2  # per-axis gyro sample variance, (rad/s)^2 per unit^2
+    # per-axis gyro sample variance, (rad/s)^2 per unit^2, times the correlation time: the
+    # variance of a sum of correlated samples over a motion
+    var_g = sd_g**2 * tau_g * _D2R**2
 
     def model(pa: Array, tm: Array, bg: Array) -> dict[str, Array]:
         """Residuals and Jacobian at ``theta``; ``r`` (3 per motion) before projection."""

@@ -88,6 +88,7 @@ class AxisFitParams:
         "strapcal.protocols.model",
         "strapcal.schemas",
         "strapcal.segment.select",
+        "strapcal.segment.stats",
         "strapcal.sensors",
         "strapcal.stages._common",
     ),

@@ -133,6 +133,7 @@ class AccConvexParams:
         "strapcal.protocols.model",
         "strapcal.schemas",
         "strapcal.segment.select",
+        "strapcal.segment.stats",
         "strapcal.sensors",
         "strapcal.stages._common",
     ),

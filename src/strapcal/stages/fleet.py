@@ -138,6 +138,7 @@ def _with_ramp_points(
         "strapcal.protocols.model",
         "strapcal.schemas",
         "strapcal.segment.select",
+        "strapcal.segment.stats",
         "strapcal.sensors",
         "strapcal.stages._common",
         "strapcal.thermal",

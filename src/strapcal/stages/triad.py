@@ -85,6 +85,7 @@ _MODULES = (
     "strapcal.protocols.model",
     "strapcal.schemas",
     "strapcal.segment.select",
+    "strapcal.segment.stats",
     "strapcal.sensors",
     "strapcal.stages._common",
 )

@@ -397,6 +397,7 @@ def _triad_rows(
         "strapcal.protocols.model",
         "strapcal.schemas",
         "strapcal.segment.select",
+        "strapcal.segment.stats",
         "strapcal.sensors",
         "strapcal.sim.reexpress",
         "strapcal.stages._common",
