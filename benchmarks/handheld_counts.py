@@ -21,14 +21,15 @@ How estimates are compared with the truth
     ``reexpress_gyr`` (exact: the same raw-to-calibrated map in the fit's coordinates). The
     error ``estimate - re-expressed truth`` is then the error of the end-to-end calibrated map
     in those coordinates; the coverage of ``estimate +- 1.96 se`` is counted for every parameter
-    the fit estimated (observable, with a standard error; ``S_nl`` is held at 0 by the hand-held
-    method and not counted).
+    the fit estimated (observable, with a standard error) among the 9 accelerometer and 12 gyro
+    parameters of the bound; ``S_nl`` is estimated where the poses drive an axis to both sides
+    (``--nonlinearity auto``, the default) and is a nuisance here, not counted.
 
 1. Coverage (:func:`coverage`), three variants of the preset, the same seeds:
 
-   * ``as_drawn`` -- the preset as shipped: what a user's unit looks like. Two of its properties
-     are outside the fit's model: a quadratic accelerometer nonlinearity ``S_nl`` (drawn with
-     4e-5 s^2/m spread; the hand-held method holds it at 0) and noise band-limited at 40 Hz,
+   * ``as_drawn`` -- the preset as shipped: what a user's unit looks like, with a quadratic
+     accelerometer nonlinearity ``S_nl`` (drawn with 4e-5 s^2/m spread; estimated by the fit on
+     the axes the poses drive to both sides) and noise band-limited at 40 Hz,
      close to the 50 Hz Nyquist frequency (correlated samples; the fit weights with the sample
      variance as if they were white);
    * ``snl0`` -- the same with ``S_nl = 0``;
@@ -210,10 +211,13 @@ def write_recording(samples: pl.DataFrame, text: str, workdir: Path) -> tuple[Pa
     return rec, proto
 
 
-def calibrate_counts(samples: pl.DataFrame, text: str, workdir: Path) -> FileCalibration:
-    """``strapcal calibrate FILE --protocol P --raw-units acc=counts,gyr=counts`` in-process."""
+def calibrate_counts(
+    samples: pl.DataFrame, text: str, workdir: Path, *, nonlinearity: str = "auto"
+) -> FileCalibration:
+    """``strapcal calibrate FILE --protocol P --raw-units acc=counts,gyr=counts`` in-process
+    (``--nonlinearity fix`` where the truth has none and the bound assumes it known)."""
     rec, proto = write_recording(samples, text, workdir)
-    return calibrate_file(rec, protocol=str(proto), raw_units=dict(RAW))
+    return calibrate_file(rec, protocol=str(proto), raw_units=dict(RAW), nonlinearity=nonlinearity)
 
 
 def results_of(fc: FileCalibration) -> tuple[SensorResult, SensorResult]:
@@ -406,7 +410,7 @@ def efficiency_trial(seed: int, workdir: Path) -> dict[str, Any]:
     hb = handheld_bench()
     samples, truth, true_static = crlb_session(seed)
     try:
-        fc = calibrate_counts(samples, protocol_text(seed), workdir)
+        fc = calibrate_counts(samples, protocol_text(seed), workdir, nonlinearity="fix")
     except FitError as exc:
         return {"seed": seed, "error": str(exc)}
     acc, gyr = results_of(fc)

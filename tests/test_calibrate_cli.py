@@ -243,12 +243,14 @@ def test_handheld_counts_match_simulator_truth(handheld_counts):
     for p in GYR_PARAMS:
         c = got[("gyr", p)]
         assert c["observable"] and abs(c["value"] - tv[("gyr", p)]) < 5 * c["se"], (p, c, tv)
-    for p in ACC_PARAMS[:9]:
+    for p in ACC_PARAMS:
         c = got[("acc", p)]
+        if p.startswith("S_nl") and not c["observable"]:
+            assert c["value"] == 0.0  # held: the poses do not drive that axis to both sides
+            continue
         # the simulated unit's bias hysteresis is outside Eq. (14): allow it on the biases
         slack = abs(tv[("acc", f"{p}_hyst")]) if p.startswith("b_") else 0.0
         assert abs(c["value"] - tv[("acc", p)]) < 5 * c["se"] + slack, (p, c, tv[("acc", p)])
-    assert all(got[("acc", f"S_nl_{a}")]["value"] == 0.0 for a in "xyz")  # held, not fitted
     gyr = doc["residuals"]["gyr"]["handheld"]
     assert gyr["converged"] and gyr["rank"] == 9 and gyr["rms_after"] < 0.5
     static = [s for s in doc["segments"] if s["kind"] == "static" and s["rejected"] is None]

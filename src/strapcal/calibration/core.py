@@ -53,6 +53,7 @@ __all__ = [
     "gyr_triad",
     "handheld",
     "norm_residual_keep",
+    "nonlinearity_axes",
     "rotation_method",
     "segment_means",
     "session_conversions",
@@ -61,6 +62,12 @@ __all__ = [
 Array = NDArray[np.float64]
 TRIAD_METHODS = ("triad_lm", "paper_one_step")
 ROTATION_METHODS = ("handheld", "ferraris")
+
+#: ``nonlinearity="auto"``: an axis's ``S_nl`` is estimated when some pose drives it beyond this
+#: fraction of gravity on both sides (a quadratic term needs both signs to part from a bias and
+#: a scale); else it is held at 0.
+NONLINEARITY_REACH_G = 0.7
+Nonlinearity = Literal["auto", "fit", "fix"]
 
 # --------------------------------------------------------------------------- conversions
 
@@ -529,7 +536,7 @@ def handheld(
     gyr_conversion: Conversion | None,
     site: Site,
     gyr_rails: tuple[float, float] | None = None,
-    fix_nonlinearity: bool = True,
+    nonlinearity: Nonlinearity = "auto",
     require_gyro: bool = True,
     raw_units: tuple[str, str] = ("counts", "counts"),
     what: str = "handheld",
@@ -550,6 +557,10 @@ def handheld(
     With ``require_gyro=False`` a gyro the rotations cannot determine leaves the accelerometer
     result standing; the gyro result then has no determined parameter and its reason in
     ``notes`` (first line).
+
+    ``nonlinearity``: ``fit`` estimates the accelerometer's ``S_nl`` (Eq. 14), ``fix`` holds it
+    at 0, ``auto`` (default) estimates it on every axis the poses drive to both sides
+    (:func:`nonlinearity_axes`) and holds it at 0, with a note, on the others.
     """
     static = usable_segments(segments, "static")
     if static.height == 0:
@@ -561,14 +572,16 @@ def handheld(
     if gyr_rails is not None and np.all(np.isfinite(gyr_rails)):
         lo, hi = gyr_rails
         sat = np.any((xg <= lo) | (xg >= hi), axis=1)
+    f_o = acc_conversion.to_physical(xa)  # Eq. (10)
+    held = _held_nonlinearity(nonlinearity, static, acc_conversion, site)
     run = _HandheldRun(
         t=samples["t"].to_numpy().astype(np.float64),
-        f_o=acc_conversion.to_physical(xa),  # Eq. (10)
+        f_o=f_o,
         xg=xg,
         static=static.select(["i_start", "i_end"]).to_numpy().astype(np.int64),
         site=site,
         saturated=sat,
-        fix_nonlinearity=fix_nonlinearity,
+        acc_fixed=held,
         require_gyro=require_gyro,
         what=what,
     )
@@ -587,7 +600,43 @@ def handheld(
             fit = run(gyr_conversion, unit_known=True)
     else:
         fit = run(gyr_conversion, unit_known=True)
-    return _handheld_results(fit, static, acc_conversion, gyr_conversion, what)
+    acc, gyr = _handheld_results(fit, static, acc_conversion, gyr_conversion, what)
+    if nonlinearity == "auto" and held:
+        axes = ", ".join(n[-1] for n in held)
+        acc = replace(
+            acc,
+            notes=(
+                *acc.notes,
+                f"S_nl held at 0 on axis {axes}: the poses do not drive it to both sides "
+                f"(beyond {NONLINEARITY_REACH_G:g} g)",
+            ),
+        )
+    return acc, gyr
+
+
+def nonlinearity_axes(f_o: Array, *, gravity: float) -> tuple[str, ...]:
+    """The axes (``x``, ``y``, ``z``) whose pose means ``f_o`` (m/s^2) reach beyond
+    :data:`NONLINEARITY_REACH_G` g on both sides."""
+    reach = NONLINEARITY_REACH_G * gravity
+    return tuple(
+        a
+        for j, a in enumerate(AXES)
+        if f_o.shape[0] and f_o[:, j].max() > reach and f_o[:, j].min() < -reach
+    )
+
+
+def _held_nonlinearity(
+    nonlinearity: Nonlinearity, static: pl.DataFrame, conv: Conversion, site: Site
+) -> dict[str, float]:
+    if nonlinearity not in ("auto", "fit", "fix"):
+        raise ConfigError(f"nonlinearity {nonlinearity!r}: use auto, fit or fix")
+    if nonlinearity == "fit":
+        return {}
+    if nonlinearity == "fix":
+        return {f"S_nl_{a}": 0.0 for a in AXES}
+    raw, _ = segment_means(static, "acc")
+    free = nonlinearity_axes(conv.to_physical(raw), gravity=site.gravity)
+    return {f"S_nl_{a}": 0.0 for a in AXES if a not in free}
 
 
 @dataclass(frozen=True)
@@ -600,7 +649,7 @@ class _HandheldRun:
     static: NDArray[np.int64]
     site: Site
     saturated: NDArray[np.bool_] | None
-    fix_nonlinearity: bool
+    acc_fixed: dict[str, float]
     require_gyro: bool
     what: str
 
@@ -615,7 +664,7 @@ class _HandheldRun:
                 static=self.static,
                 g_local=self.site.gravity,
                 saturated=self.saturated,
-                acc_fixed={f"S_nl_{a}": 0.0 for a in AXES} if self.fix_nonlinearity else None,
+                acc_fixed=self.acc_fixed or None,
                 w_unit_per_dps=1.0 if unit_known else None,
                 require_gyro=self.require_gyro,
             )
@@ -712,6 +761,7 @@ def calibrate_session(
     sample_rate_hz: float,
     method: str | None = None,
     gyr_rails: tuple[float, float] | None = None,
+    nonlinearity: Nonlinearity = "auto",
     acc_raw_unit: str = "counts",
     gyr_raw_unit: str = "counts",
     rate_segments: pl.DataFrame | None = None,
@@ -751,6 +801,7 @@ def calibrate_session(
             gyr_conversion=gyr_conversion,
             site=site,
             gyr_rails=gyr_rails,
+            nonlinearity=nonlinearity,
             require_gyro=require_gyro,
             raw_units=(acc_raw_unit, gyr_raw_unit),
             what=label,

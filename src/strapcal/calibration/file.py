@@ -21,6 +21,7 @@ from strapcal.calibration.conversion import ACC_SI, GYR_SI, Conversion
 from strapcal.calibration.core import (
     ROTATION_METHODS,
     TRIAD_METHODS,
+    Nonlinearity,
     SessionCalibration,
     calibrate_session,
     session_conversions,
@@ -174,6 +175,7 @@ def calibrate_file(
     require_gyro: bool = False,
     bits: int | None = None,
     signed: bool | None = None,
+    nonlinearity: str = "auto",
 ) -> FileCalibration:
     """Calibrate one recording (see the module docstring).
 
@@ -190,6 +192,9 @@ def calibrate_file(
         comes from the data).
     require_gyro
         A recording that cannot calibrate the gyro is an error, not an accelerometer-only result.
+    nonlinearity
+        Hand-held: the accelerometer's ``S_nl`` ``auto`` (estimated on the axes the poses drive
+        to both sides), ``fit`` or ``fix``.
     bits, signed
         A declared converter width and coding of raw counts without a sensor model: their rails
         (``[0, 2^bits - 1]`` or ``[-2^(bits-1), 2^(bits-1) - 1]``) are checked and saturation is
@@ -203,6 +208,8 @@ def calibrate_file(
     from strapcal.ingest.recording import read_recording
 
     site = site or Site()
+    if nonlinearity not in ("auto", "fit", "fix"):
+        raise ConfigError(f"--nonlinearity {nonlinearity!r}: use auto, fit or fix")
     if method is not None and method not in TRIAD_METHODS + ROTATION_METHODS:
         raise ConfigError(f"--method {method!r}: use {', '.join(TRIAD_METHODS + ROTATION_METHODS)}")
     if sample_rate_hz is not None and not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
@@ -262,6 +269,7 @@ def calibrate_file(
             sample_rate_hz=rate,
             method=method,
             gyr_rails=cast(Mapping[str, tuple[float, float]], extra["rails"]).get("gyr"),
+            nonlinearity=cast(Nonlinearity, nonlinearity),
             acc_raw_unit=units["acc"],
             gyr_raw_unit=units["gyr"],
             rate_segments=rate_seg,

@@ -204,7 +204,9 @@ def register(app: typer.Typer) -> None:
         ] = None,
         bits: Annotated[
             int | None,
-            typer.Option("--bits", help="Converter width of raw counts (with --signed/--unsigned)."),
+            typer.Option(
+                "--bits", help="Converter width of raw counts (with --signed/--unsigned)."
+            ),
         ] = None,
         signed: Annotated[
             bool | None,
@@ -248,6 +250,14 @@ def register(app: typer.Typer) -> None:
                 "accelerometer result stands, with the reason on stderr).",
             ),
         ] = None,
+        nonlinearity: Annotated[
+            str,
+            typer.Option(
+                "--nonlinearity",
+                help="Hand-held: the accelerometer's S_nl: auto (estimated on the axes the poses "
+                "drive beyond 0.7 g both ways), fit or fix (held at 0).",
+            ),
+        ] = "auto",
         as_json: Annotated[
             bool, typer.Option("--json", help="Print one JSON document on stdout.")
         ] = False,
@@ -280,6 +290,7 @@ def register(app: typer.Typer) -> None:
                 require_gyro=_require(require),
                 bits=bits,
                 signed=signed,
+                nonlinearity=nonlinearity,
             )
         except StrapcalError as exc:
             fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

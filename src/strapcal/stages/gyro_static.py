@@ -16,7 +16,7 @@ Outputs
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import polars as pl
 
@@ -56,6 +56,7 @@ _MODULES = (
     "strapcal.protocols.model",
     "strapcal.schemas",
     "strapcal.segment.select",
+    "strapcal.segment.stats",
     "strapcal.sensors",
     "strapcal.stages._common",
 )
@@ -104,8 +105,9 @@ class HandheldParams:
         Session ids or protocol names (default the ``handheld`` protocol).
     g_local
         Local gravity [m/s^2].
-    fix_nonlinearity
-        Hold the accelerometer ``S_nl`` at 0 (hand-held poses rarely reach +-1 g on every axis).
+    nonlinearity
+        The accelerometer's ``S_nl``: ``auto`` (estimated on every axis the poses drive beyond
+        0.7 g both ways, held at 0 on the others), ``fit`` or ``fix`` (held at 0).
     require_gyro
         A session whose rotations cannot determine the gyro fails the stage (default); with
         ``false`` its accelerometer rows are written and the gyro rows are null.
@@ -113,7 +115,7 @@ class HandheldParams:
 
     sessions: tuple[str, ...] = ("handheld",)
     g_local: float | None = None
-    fix_nonlinearity: bool = True
+    nonlinearity: Literal["auto", "fit", "fix"] = "auto"
     require_gyro: bool = True
 
     def site(self) -> Site:
@@ -123,12 +125,16 @@ class HandheldParams:
     def __post_init__(self) -> None:
         object.__setattr__(self, "sessions", tuple(self.sessions))
         self.site()
-        for name in ("fix_nonlinearity", "require_gyro"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(
-                    f"fit.handheld: params.{name} must be true or false, got "
-                    f"{getattr(self, name)!r}"
-                )
+        if not isinstance(self.require_gyro, bool):
+            raise ConfigError(
+                f"fit.handheld: params.require_gyro must be true or false, got "
+                f"{self.require_gyro!r}"
+            )
+        if self.nonlinearity not in ("auto", "fit", "fix"):
+            raise ConfigError(
+                f"fit.handheld: params.nonlinearity must be auto, fit or fix, got "
+                f"{self.nonlinearity!r}"
+            )
 
 
 def _session(
@@ -199,7 +205,7 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
             gyr_conversion=gyr_c,
             site=params.site(),
             gyr_rails=rails,
-            fix_nonlinearity=params.fix_nonlinearity,
+            nonlinearity=params.nonlinearity,
             require_gyro=params.require_gyro,
             raw_units=(str(row["acc_raw_unit"]), str(row["gyr_raw_unit"])),
             what=f"fit.handheld: session {row['session']!r}",
