@@ -46,6 +46,7 @@ from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM, acc_forwar
 from strapcal.schemas import COEFFICIENTS
 
 __all__ = [
+    "levenberg_marquardt",
     "MIN_NORM_RATE_DPS",
     "SNAP_COMPONENT",
     "norm_residual_keep",
@@ -302,6 +303,67 @@ ResidFn = Callable[[Array], Array]
 JacFn = Callable[[Array], Array]
 
 
+def levenberg_marquardt(
+    fun: ResidFn, jfun: JacFn, x0: Array, *, what: str, max_iter: int = 500
+) -> tuple[Array, int, int]:
+    """Minimise ``|fun(x)|^2`` (whitened residuals) from ``x0``: damped Gauss-Newton steps with
+    the columns equilibrated (Marquardt's scaling; the parameters' units differ by orders of
+    magnitude), solved by least squares on the augmented system, until a step would move no
+    parameter by more than 1e-9 of its standard error, or the residual stops falling above
+    rounding (the caller checks that the remaining Gauss-Newton step is negligible against the
+    uncertainty, and refuses the fit otherwise). Returns ``(x, evaluations, Jacobians)``.
+
+    numpy only: the one-shot command does not pay the import of scipy.optimize (0.3 s).
+
+    Raises
+    ------
+    FitError
+        ``max_iter`` reached.
+    """
+    x = np.asarray(x0, dtype=np.float64).copy()
+    r = fun(x)
+    cost = float(r @ r)
+    jw = jfun(x)
+    nfev, njev = 1, 1
+    lam = 1e-4
+    for _ in range(max_iter):
+        d = np.linalg.norm(jw, axis=0)
+        d = np.where(d > 0, d, 1.0)
+        js = jw / d
+        # the Gauss-Newton step in equilibrated units, where a coordinate's standard error is
+        # about 1: converged when it would move nothing by more than 1e-9 of that
+        gn = np.linalg.lstsq(js, -r, rcond=None)[0]
+        if np.max(np.abs(gn)) < 1e-9:
+            return x, nfev, njev
+        while True:
+            if lam > 0:
+                aug = np.vstack([js, np.sqrt(lam) * np.eye(js.shape[1])])
+                rhs = np.concatenate([-r, np.zeros(js.shape[1])])
+                step = np.linalg.lstsq(aug, rhs, rcond=None)[0]
+            else:
+                step = gn
+            cand = x + step / d
+            r2 = fun(cand)
+            nfev += 1
+            c2 = float(r2 @ r2)
+            if np.isfinite(c2) and c2 <= cost * (1.0 + 1e-12):  # rounding is not an increase
+                floor = cost - c2 <= 1e-14 * cost  # no progress left above rounding
+                x, r, cost = cand, r2, c2
+                jw = jfun(x)
+                njev += 1
+                if floor:
+                    return x, nfev, njev
+                lam = lam / 10.0 if lam > 1e-9 else 0.0  # to plain Gauss-Newton near the optimum
+                break
+            lam = max(lam * 10.0, 1e-9)
+            if lam > 1e12:  # no step lowers the residual: a minimum to rounding, or stuck
+                return x, nfev, njev
+    raise FitError(
+        f"{what} did not converge in {max_iter} iterations; check the segment means and the "
+        "protocol"
+    )
+
+
 def _solve(
     *,
     sensor: Literal["acc", "gyr"],
@@ -373,7 +435,6 @@ def _solve(
     n_iter: int
     converged: bool | None
     if method == "triad_lm":
-        from scipy.optimize import least_squares
 
         def fun(x: Array) -> Array:
             return resid(full(x)) / sigma_r
@@ -381,24 +442,7 @@ def _solve(
         def jfun(x: Array) -> Array:
             return jac(full(x))[:, free] / sigma_r[:, None]
 
-        lm = "lm" if len(sigma_r) >= len(free) else "trf"
-        sol = least_squares(
-            fun,
-            x0_full[free],
-            jac=jfun,
-            method=lm,
-            x_scale="jac",
-            ftol=1e-14,
-            xtol=1e-14,
-            gtol=1e-14,
-            max_nfev=2000,
-        )
-        if sol.status <= 0:
-            raise FitError(
-                f"{sensor} triad fit did not converge ({sol.message.rstrip('.')}, "
-                f"{sol.nfev} evaluations); check the segment means and the protocol"
-            )
-        x = np.asarray(sol.x, dtype=np.float64)
+        x, nfev, njev = levenberg_marquardt(fun, jfun, x0_full[free], what=f"{sensor} triad fit")
         # Gauss-Newton step at the solution must be negligible against the uncertainty
         jw = jfun(x)
         step = np.linalg.lstsq(jw, -fun(x), rcond=None)[0]
@@ -409,7 +453,7 @@ def _solve(
                 f"{float(np.max(np.abs(step) / np.maximum(se_try, 1e-300))):.3g} standard errors); "
                 "check the segment means and the protocol"
             )
-        n_iter = int(sol.njev if sol.njev is not None else sol.nfev)
+        n_iter = njev
         converged = True
         cov_free = covariance(jw)
         gain = np.asarray(cov_free @ jw.T / sigma_r[None, :], dtype=np.float64)  # dx/dr

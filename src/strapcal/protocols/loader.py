@@ -114,6 +114,8 @@ STEP_KEYS = (
     "prompt",
 )
 GENERATORS = ("sweep", "repeat")
+#: libyaml's safe loader where PyYAML has it (10x faster on long schedules), else PyYAML's own.
+_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 SENSORS = ("acc", "gyr", "both")
 #: Largest accepted deviation of a numeric direction vector's norm from 1 (it is then normalised).
 UNIT_TOLERANCE = 1e-3
@@ -574,7 +576,7 @@ def parse(yaml_text: str, *, source: str) -> Protocol:
     [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
     """
     try:
-        doc = yaml.safe_load(yaml_text)
+        doc = yaml.load(yaml_text, Loader=_LOADER)  # a safe loader (see _LOADER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
