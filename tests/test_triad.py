@@ -205,3 +205,28 @@ def test_local_gravity_known_values():
     # free-air gradient about -3.086e-6 s^-2 per metre
     d = local_gravity(latitude_deg=45.0, height_m=100.0) - local_gravity(latitude_deg=45.0)
     assert d == pytest.approx(-3.086e-4, rel=2e-3)
+
+
+def test_levenberg_marquardt_reaches_scipys_optimum_from_a_far_start() -> None:
+    """The triad fits' numpy minimiser against an independent one (scipy's MINPACK LM) on a
+    badly scaled nonlinear problem: the same optimum, to far below the standard errors."""
+    from scipy.optimize import least_squares
+
+    from strapcal.fit.triad import levenberg_marquardt
+
+    rng = np.random.default_rng(4)
+    t = np.linspace(0.0, 4.0, 60)
+    y = 3e3 * np.exp(-0.7 * t) + 2e-3 * t + rng.normal(0.0, 5.0, t.size)
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        return (x[0] * np.exp(x[1] * t) + x[2] * t - y) / 5.0
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        e = np.exp(x[1] * t)
+        return np.stack([e, x[0] * t * e, t], axis=1) / 5.0
+
+    x0 = np.array([1.0, 0.1, 0.0])
+    x, _, _ = levenberg_marquardt(fun, jac, x0, what="test")
+    ref = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    se = np.sqrt(np.diag(np.linalg.inv(jac(ref).T @ jac(ref))))
+    assert np.all(np.abs(x - ref) < 1e-6 * se), (x, ref, se)
