@@ -343,9 +343,10 @@ def levenberg_marquardt(
             else:
                 step = gn
             cand = x + step / d
-            r2 = fun(cand)
+            with np.errstate(over="ignore", invalid="ignore"):  # a trial may overflow: rejected
+                r2 = fun(cand)
+                c2 = float(r2 @ r2)
             nfev += 1
-            c2 = float(r2 @ r2)
             if np.isfinite(c2) and c2 <= cost * (1.0 + 1e-12):  # rounding is not an increase
                 floor = cost - c2 <= 1e-14 * cost  # no progress left above rounding
                 x, r, cost = cand, r2, c2
