@@ -152,6 +152,36 @@ def _bad_value(exc: BaseException) -> Any:
     return None
 
 
+#: Metavars of the usual form by value type (GNU/click convention: upper case, no brackets).
+_METAVARS = {"int": "N", "float": "X", "str": "TEXT", "path": "PATH", "Path": "PATH"}
+
+
+def conventional_metavars(cmd: Any) -> None:
+    """Give every parameter of ``cmd`` (and its subcommands) a metavar of the usual form: an
+    argument its name in capitals (``FILE``), an option its value type (``N``, ``X``, ``TEXT``,
+    ``PATH``), a flag none. Metavars a command sets itself are kept."""
+    for sub in getattr(cmd, "commands", {}).values():
+        conventional_metavars(sub)
+    # the help option is made (and cached) on first use: make it now, as a flag
+    helper = cmd.get_help_option(typer.Context(cmd, help_option_names=["-h", "--help"]))
+    if helper is not None:
+        helper.metavar = ""
+    for param in getattr(cmd, "params", ()):
+        if param.metavar is not None:
+            continue
+        if param.param_type_name == "argument":
+            param.metavar = param.name.upper()
+        elif getattr(param, "is_flag", False) or getattr(param, "is_bool_flag", False):
+            param.metavar = ""
+        else:
+            try:
+                bare = param.bare_type()
+            except (AttributeError, AssertionError, TypeError):
+                continue
+            bare = bare.removeprefix("list[").removesuffix("]")
+            param.metavar = _METAVARS.get(bare, bare.upper())
+
+
 class StrapcalGroup(TyperGroup):
     """The top-level group: workflow-ordered help and one-line usage errors."""
 
@@ -165,6 +195,7 @@ class StrapcalGroup(TyperGroup):
         )
         for name, cmd in self.commands.items():
             cmd.rich_help_panel = panel.get(name, "Other")  # type: ignore[attr-defined]
+        conventional_metavars(self)
 
     def main(self, *args: Any, **kwargs: Any) -> Any:  # noqa: D102
         kwargs["standalone_mode"] = False
