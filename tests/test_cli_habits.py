@@ -40,6 +40,7 @@ def test_help_takes_h_and_shows_usual_metavars(path: list[str]) -> None:
     text = res.stdout
     assert "Usage:" in text
     assert "<bool>" not in text, "a flag shows a <bool> metavar"
+    assert "``" not in text and ":func:" not in text, "raw reStructuredText in the help"
     usage = next(line for line in text.splitlines() if "Usage:" in line)
     # arguments in capitals (FILE, TARGETS), as GNU and click tools write them
     for arg in re.findall(r"[\[{]([A-Za-z_]+)[\]}]", usage.split("[OPTIONS]", 1)[-1]):

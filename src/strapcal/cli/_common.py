@@ -67,7 +67,16 @@ def help_text(doc: str | None) -> str:
             out.append("\n".join(lines))
         else:
             out.append(" ".join(lines))
-    return "\n\n".join(out)
+    return plain_text("\n\n".join(out))
+
+
+_RST_LITERAL = re.compile(r"``([^`]+)``")
+_RST_ROLE = re.compile(r":(?:func|class|mod|meth|data|attr):`~?([^`]+)`")
+
+
+def plain_text(text: str) -> str:
+    """reStructuredText markup of a docstring (````literal````, ``:func:`x```) as plain text."""
+    return _RST_ROLE.sub(r"\1", _RST_LITERAL.sub(r"\1", text))
 
 
 def one_line(text: str) -> str:
@@ -162,11 +171,15 @@ def conventional_metavars(cmd: Any) -> None:
     ``PATH``), a flag none. Metavars a command sets itself are kept."""
     for sub in getattr(cmd, "commands", {}).values():
         conventional_metavars(sub)
+    if getattr(cmd, "help", None):
+        cmd.help = plain_text(cmd.help)
     # the help option is made (and cached) on first use: make it now, as a flag
     helper = cmd.get_help_option(typer.Context(cmd, help_option_names=["-h", "--help"]))
     if helper is not None:
         helper.metavar = ""
     for param in getattr(cmd, "params", ()):
+        if getattr(param, "help", None):
+            param.help = plain_text(param.help)
         if param.metavar is not None:
             continue
         if param.param_type_name == "argument":
