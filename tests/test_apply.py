@@ -11,7 +11,9 @@ import pytest
 from typer.testing import CliRunner
 
 from strapcal.apply import apply_calibration
-from strapcal.calfile import calibration_from_coefficients, dumps_calibration, read_calibration
+from strapcal.calfile import calibration_from_results, dumps_calibration, read_calibration
+from strapcal.calibration.conversion import Conversion
+from strapcal.calibration.site import Site
 from strapcal.cli import app
 from strapcal.errors import InputError
 from strapcal.fit.ferraris import fit_ferraris
@@ -40,11 +42,19 @@ def _calibrate(df: pl.DataFrame, sections: dict[str, tuple[int, int]], fs: float
     g = df.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()
     fit = fit_ferraris(acc=a, gyr=g, sections=sections, sample_rate_hz=fs, g_local=9.81,
                        acc_scale=(SCALE_A,) * 3, gyr_scale=(SCALE_G,) * 3)  # fmt: skip
+    from strapcal.stages.calibration import result_from_coefficients
+
     coef = fit.to_coefficients(unit="u1", session="s1")
-    return calibration_from_coefficients(
-        coef, unit="u1", session="s1", method="ferraris", sensor_model="mpu6050",
-        acc_raw_unit="counts", acc_offset=0.0, acc_scale=SCALE_A,
-        gyr_raw_unit="counts", gyr_offset=0.0, gyr_scale=SCALE_G,
+    results = [
+        result_from_coefficients(
+            coef.filter(pl.col("sensor") == s), sensor=s,
+            conversion=Conversion.of(s, offset=0.0, scale=sc, raw_unit="counts", source="test"),
+        )
+        for s, sc in (("acc", SCALE_A), ("gyr", SCALE_G))
+    ]  # fmt: skip
+    return calibration_from_results(
+        results, unit="u1", sensor_model="mpu6050", site=Site(9.81, "test"),
+        sessions={"acc": "s1", "gyr": "s1"},
     )  # fmt: skip
 
 
@@ -96,13 +106,14 @@ def test_cli_apply_export_import(tmp_path: Path) -> None:
     runner = CliRunner()
     res = runner.invoke(app, ["apply", str(tmp_path / "cal.json"), str(tmp_path / "raw.parquet"),
                               "-o", str(tmp_path / "out.parquet"), "--acc-unit", "counts",
-                              "--gyr-unit", "counts"])  # fmt: skip
+                              "--gyr-unit", "counts", "--unit", "u1"])  # fmt: skip
     assert res.exit_code == 0, res.output
     out = pl.read_parquet(tmp_path / "out.parquet")
     x0, x1 = sections["z_p"]
     assert abs(out["acc_z"][x0:x1].mean() - 9.81) < 0.01  # type: ignore[operator]
     res = runner.invoke(app, ["apply", str(tmp_path / "cal.json"), str(tmp_path / "raw.parquet"),
-                              "-o", str(tmp_path / "bad.parquet"), "--acc-unit", "V", "--gyr-unit", "counts"])  # fmt: skip
+                              "-o", str(tmp_path / "bad.parquet"), "--acc-unit", "V", "--gyr-unit", "counts",
+                              "--unit", "u1"])  # fmt: skip
     assert res.exit_code != 0 and not (tmp_path / "bad.parquet").exists()
     res = runner.invoke(
         app,

@@ -112,13 +112,33 @@ def test_imucal_export_refuses_nonlinearity() -> None:
         to_imucal_json(_cal(snl=1e-4))
 
 
-def test_kalibr_flags_defaults() -> None:
-    text = to_kalibr_yaml(_cal(), rate_hz=200.0)
-    assert "DEFAULTS (not measured" in text and "update_rate: 200" in text
-    measured = replace(_cal(), noise={"accelerometer_noise_density": 2e-3, "accelerometer_random_walk": 1e-4,
-                                      "gyroscope_noise_density": 1e-4, "gyroscope_random_walk": 1e-5})  # fmt: skip
-    text = to_kalibr_yaml(measured, rate_hz=200.0)
-    assert "DEFAULTS" not in text and "accelerometer_noise_density: 2.000000e-03" in text
+_MEASURED = {"accelerometer_noise_density": 2e-3, "accelerometer_random_walk": 1e-4,
+             "gyroscope_noise_density": 1e-4, "gyroscope_random_walk": 1e-5}  # fmt: skip
+
+
+def test_kalibr_refuses_unmeasured_noise_unless_assumed() -> None:
+    with pytest.raises(ConfigError, match="no measured noise model.*--assume-noise"):
+        to_kalibr_yaml(_cal(), rate_hz=200.0)
+    half = replace(_cal(), noise={"gyroscope_noise_density": 1e-4})
+    with pytest.raises(ConfigError, match="no measured accelerometer_noise_density"):
+        to_kalibr_yaml(half, rate_hz=200.0)
+    text = to_kalibr_yaml(half, rate_hz=200.0, assume_noise=True)
+    import yaml
+
+    doc = yaml.safe_load(text)
+    assert doc["gyroscope_noise_density"] == pytest.approx(1e-4)  # the measured one is kept
+    assert "ASSUMED, NOT MEASURED" in text
+    for line in text.splitlines():
+        if line.startswith("accelerometer_noise_density"):
+            assert line.endswith("# assumed, not measured")
+        if line.startswith("gyroscope_noise_density"):
+            assert line.endswith("# measured")
+
+
+def test_kalibr_measured_noise_is_written_as_measured() -> None:
+    text = to_kalibr_yaml(replace(_cal(), noise=_MEASURED), rate_hz=200.0)
+    assert "ASSUMED" not in text and "accelerometer_noise_density: 2.000000e-03" in text
+    assert "update_rate: 200" in text
     import yaml
 
     assert yaml.safe_load(text)["gyroscope_random_walk"] == pytest.approx(1e-5)
@@ -135,6 +155,8 @@ def test_kalibr_noise_density_from_allan_of_white_noise() -> None:
            for c in "xyz"]  # fmt: skip
     noise = noise_from_allan(res)
     assert noise["gyroscope_noise_density"] == pytest.approx(0.01 * np.pi / 180.0, rel=0.1)
-    text = to_kalibr_yaml(replace(_cal(), noise=noise), rate_hz=rate)
-    assert "gyroscope_noise_density: " in text and "# from Allan analysis" in text
-    assert "DEFAULTS (not measured" in text  # random walks still defaults
+    with pytest.raises(ConfigError, match="no measured accelerometer_noise_density"):
+        to_kalibr_yaml(replace(_cal(), noise=noise), rate_hz=rate)  # gyro channels only
+    text = to_kalibr_yaml(replace(_cal(), noise=noise), rate_hz=rate, assume_noise=True)
+    assert "gyroscope_noise_density: " in text
+    assert "ASSUMED, NOT MEASURED" in text and "gyroscope_random_walk" in text

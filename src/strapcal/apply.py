@@ -8,10 +8,13 @@ For each sample (Eq. 10, 14, 17, 15)::
     w^p = M_g diag(1/(1+dS_g)) (w_o + b_g)
 
 ``R`` is the accelerometer frame rotation (identity for strapcal fits, set by imports) and ``G``
-the gyro g-sensitivity (zero unless imported). Temperature compensation enters through
-:func:`temperature_correction`, the one seam where a thermal model will adjust the parameters
-per sample; until a calibration carries ``temperature_model`` it returns them unchanged, and a
-calibration that does carry one is refused rather than silently applied without it.
+the gyro g-sensitivity (zero unless imported). A calibration with a temperature model
+(``temperature_model``, :mod:`strapcal.thermal` polynomials of the calibration's method) takes
+each modelled parameter at the sample's own temperature (:func:`temperature_correction`); the
+samples then need ``temp_c`` within the temperatures the model was fitted on.
+
+A calibration is refused (:class:`InputError`, nothing computed) for samples of another unit,
+another sensor model or other raw units than it was made for.
 """
 
 from __future__ import annotations
@@ -32,20 +35,51 @@ Array = NDArray[np.float64]
 
 
 def temperature_correction(
-    cal: Calibration, *, temp_c: Array | None
-) -> tuple[SensorCalibration, SensorCalibration | None]:
-    """The triad calibrations to use at the samples' temperatures (seam for thermal models).
+    cal: Calibration, *, n_samples: int, temp_c: Array | None
+) -> list[tuple[NDArray[np.intp], Array, Array | None]]:
+    """Groups of samples with the triad parameter vectors that apply to them.
 
-    Raises :class:`InputError` when ``cal`` carries a temperature model, which this version
-    cannot evaluate yet.
+    ``[(index, acc_vector, gyr_vector)]``: one group of every sample without a temperature
+    model; with one, a group per distinct temperature, the modelled parameters evaluated there
+    (:meth:`strapcal.thermal.PolyFit.evaluate`).
+
+    Raises
+    ------
+    InputError
+        The calibration has a temperature model and the samples have no ``temp_c``, a null one,
+        or one outside the model's temperature range (no silent extrapolation).
     """
-    del temp_c
-    if cal.temperature_model is not None:
+    acc_v = cal.acc.vector()
+    gyr_v = None if cal.gyr is None else cal.gyr.vector()
+    model = cal.temperature_model
+    if model is None:
+        return [(np.arange(n_samples), acc_v, gyr_v)]
+    from strapcal.thermal import THERMAL, models_from_frame
+
+    what = f"calibration {cal.unit}/{cal.session} has a temperature model"
+    if temp_c is None or not np.all(np.isfinite(temp_c)):
+        raise InputError(f"{what}: every sample needs a temp_c value (the samples have none)")
+    rows = pl.DataFrame(model["rows"], schema=THERMAL)
+    (thermal,) = models_from_frame(rows).values()
+    lo = max(f.t_min for f in thermal.fits.values())
+    hi = min(f.t_max for f in thermal.fits.values())
+    t_lo, t_hi = float(np.min(temp_c)), float(np.max(temp_c))
+    if t_lo < lo - 1e-9 or t_hi > hi + 1e-9:
         raise InputError(
-            f"calibration {cal.unit}/{cal.session} has a temperature model, which this strapcal "
-            "cannot apply yet; upgrade strapcal"
+            f"{what} fitted on {lo:g}..{hi:g} C; the samples reach {t_lo:g}..{t_hi:g} C "
+            "(no extrapolation): calibrate over the samples' temperatures"
         )
-    return cal.acc, cal.gyr
+    temps, inverse = np.unique(temp_c, return_inverse=True)
+    out: list[tuple[NDArray[np.intp], Array, Array | None]] = []
+    for k, t in enumerate(temps):
+        a, g = acc_v.copy(), None if gyr_v is None else gyr_v.copy()
+        for (sensor, _method, parameter, _dir), fit in thermal.fits.items():
+            vec, s = (a, cal.acc) if sensor == "acc" else (g, cal.gyr)
+            if vec is None or s is None or parameter not in s.names:
+                continue
+            vec[s.names.index(parameter)] = float(fit.evaluate(float(t)))
+        out.append((np.flatnonzero(inverse == k), a, g))
+    return out
 
 
 def _raw(samples: pl.DataFrame, cols: tuple[str, ...]) -> Array:
@@ -69,6 +103,7 @@ def apply_calibration(
     acc_raw_unit: str,
     gyr_raw_unit: str,
     sensor_model: str | None = None,
+    unit: str | None = None,
 ) -> pl.DataFrame:
     """Calibrated samples: ``acc_x..z`` [m/s^2] and ``gyr_x..z`` [deg/s] in the platform frame.
 
@@ -84,6 +119,9 @@ def apply_calibration(
         the calibration was made for.
     sensor_model
         The samples' sensor model; when given it must match the calibration's.
+    unit
+        The unit that recorded the samples; when given (or when the samples have a ``unit``
+        column) it must be the calibration's.
 
     Examples
     --------
@@ -97,6 +135,18 @@ def apply_calibration(
     >>> apply_calibration(cal, df, acc_raw_unit="counts", gyr_raw_unit="counts")["acc_z"][0]
     9.80665
     """
+    if unit is not None and unit != cal.unit:
+        raise InputError(
+            f"calibration is for unit {cal.unit!r}, the samples are of unit {unit!r}; use that "
+            "unit's calibration file"
+        )
+    if "unit" in samples.columns:
+        others = sorted({str(u) for u in samples["unit"].drop_nulls().unique()} - {cal.unit})
+        if others:
+            raise InputError(
+                f"calibration is for unit {cal.unit!r}, the samples are of unit {others[0]!r}; "
+                "use that unit's calibration file"
+            )
     if sensor_model is not None and cal.sensor_model and sensor_model != cal.sensor_model:
         raise InputError(
             f"calibration {cal.unit}/{cal.session} is for sensor model {cal.sensor_model!r}, "
@@ -113,16 +163,22 @@ def apply_calibration(
             f"{cal.gyr.raw_unit!r}"
         )
     temp = samples["temp_c"].to_numpy().astype(np.float64) if "temp_c" in samples.columns else None
-    acc, gyr = temperature_correction(cal, temp_c=temp)
     xa = _raw(samples, ACC)
-    f_o = _conversion(acc).to_physical(xa)  # Eq. (10)
-    f_p = acc_forward(acc.vector(), f_o) @ acc.matrix_or_default().T  # Eq. (14)
+    xg = _raw(samples, GYR) if cal.gyr is not None else None
+    f_o = _conversion(cal.acc).to_physical(xa)  # Eq. (10)
+    w_o = (
+        None if cal.gyr is None or xg is None else _conversion(cal.gyr).to_physical(xg)
+    )  # Eq. (17)
+    groups = temperature_correction(cal, n_samples=len(xa), temp_c=temp)
+    f_p = np.empty_like(f_o)
+    w_p = None if w_o is None else np.empty_like(w_o)
+    for idx, pa, pg in groups:
+        f_p[idx] = acc_forward(pa, f_o[idx]) @ cal.acc.matrix_or_default().T  # Eq. (14)
+        if w_p is not None and w_o is not None and cal.gyr is not None and pg is not None:
+            w = w_o[idx] - f_p[idx] @ cal.gyr.matrix_or_default().T  # g-sensitivity
+            w_p[idx] = gyr_forward(pg, w)  # Eq. (15)
     out = {c: f_p[:, i] for i, c in enumerate(ACC)}
-    if gyr is not None:
-        xg = _raw(samples, GYR)
-        w_o = _conversion(gyr).to_physical(xg)  # Eq. (17)
-        w_o = w_o - f_p @ gyr.matrix_or_default().T  # g-sensitivity
-        w_p = gyr_forward(gyr.vector(), w_o)  # Eq. (15)
+    if w_p is not None:
         out.update({c: w_p[:, i] for i, c in enumerate(GYR)})
     else:  # no gyro calibration: raw gyro values must not pass for calibrated ones
         out.update({c: np.full(len(samples), np.nan) for c in GYR if c in samples.columns})

@@ -3,16 +3,25 @@
 strapcal format (JSON, or the same document as YAML)::
 
     {"format": "strapcal-calibration", "format_version": 1,
-     "unit": ..., "session": ..., "date": ..., "method": ..., "sensor_model": ...,
-     "tool_version": ..., "input_hashes": {...},
+     "unit": ..., "session": ..., "date": ... | null, "method": ..., "sensor_model": ...,
+     "tool_version": ..., "input_hashes": {file: sha256},
+     "site": {"gravity": m/s^2, "source": ...} | null,             # gravity the fit used
      "acc": {"raw_unit": ..., "offset": [3], "scale": [3],          # F_o = g0 (x - offset)/scale
+             "conversion_source": ..., "session": ..., "temp_c": ...,
+             "unit": "m/s^2",                                        # of the calibrated output
              "frame_rotation": [[3x3]],                              # optional, default identity
-             "parameters": {name: {"value", "se", "observable", "uom"}}},
-     "gyr": {"raw_unit": ..., "offset": [3], "scale": [3],          # w_o = (x - offset)/scale
-             "g_sensitivity": [[3x3]],                               # optional, deg/s per m/s^2
-             "parameters": {...}},
-     "temperature_model": null,                                      # reserved
-     "noise": {...} | null}                                          # Allan results, optional
+             "parameters": {name: {"value", "se", "observable", "uom"}},
+             "linear": {"matrix": [[3x3]], "offset": [3]}},          # derived, see below
+     "gyr": {... as acc, "unit": "deg/s",                           # w_o = (x - offset)/scale
+             "g_sensitivity": [[3x3]]} | null,                       # optional, deg/s per m/s^2
+     "temperature_model": {"method": ..., "rows": [THERMAL rows]} | null,
+     "noise": {kalibr key: value} | null}                            # measured noise only
+
+``linear`` is written for the reader's convenience and never read back: the whole chain as one
+affine map ``output = matrix (raw - offset)`` (exact when ``S_nl = 0``; absent otherwise; the
+gyro's g-sensitivity term is separate). ``temperature_model`` holds the :data:`strapcal.thermal.THERMAL`
+rows of the calibration's method: each modelled parameter is then evaluated at the sample's
+temperature instead of taken from ``parameters``.
 
 The calibrated outputs are ``F^p = R acc_forward(p_a, F_o)`` (Eq. 14, ``R`` the frame rotation)
 and ``w^p = gyr_forward(p_g, w_o - G F^p)`` (Eq. 15, ``G`` the g-sensitivity); see
@@ -33,6 +42,7 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -41,6 +51,9 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from strapcal import __version__
+from strapcal.calibration.result import SensorResult, finite_or_none
+from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError, InputError
 from strapcal.fit.ferraris import rl_decompose
 from strapcal.models import (
@@ -56,15 +69,18 @@ from strapcal.models import (
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
-    "KALIBR_DEFAULT_NOISE",
+    "KALIBR_ASSUMED_NOISE",
+    "OUTPUT_UNITS",
     "Calibration",
     "SensorCalibration",
-    "calibration_from_coefficients",
+    "calibration_from_results",
+    "check_output_path",
     "dumps_calibration",
     "from_imucal_json",
     "loads_calibration",
     "noise_from_allan",
     "read_calibration",
+    "temperature_model_of",
     "to_imucal_json",
     "to_kalibr_yaml",
     "with_provenance",
@@ -75,10 +91,13 @@ FORMAT = "strapcal-calibration"
 FORMAT_VERSION = 1
 IMUCAL_FORMAT_VERSION = "2.0.0"
 
-#: Kalibr defaults used when no Allan analysis is available (the Kalibr documentation's example
-#: values for a consumer MEMS IMU; flagged as defaults in the exported file). SI units:
-#: m/s^2/sqrt(Hz), m/s^3/sqrt(Hz), rad/s/sqrt(Hz), rad/s^2/sqrt(Hz).
-KALIBR_DEFAULT_NOISE: dict[str, float] = {
+#: Units of the calibrated outputs.
+OUTPUT_UNITS = {"acc": "m/s^2", "gyr": "deg/s"}
+
+#: Kalibr noise values written only with ``--assume-noise`` when the unit has no measured noise
+#: model (the Kalibr documentation's example values for a consumer MEMS IMU; marked as assumed in
+#: the exported file). SI units: m/s^2/sqrt(Hz), m/s^3/sqrt(Hz), rad/s/sqrt(Hz), rad/s^2/sqrt(Hz).
+KALIBR_ASSUMED_NOISE: dict[str, float] = {
     "accelerometer_noise_density": 1.86e-03,
     "accelerometer_random_walk": 4.33e-04,
     "gyroscope_noise_density": 1.87e-04,
@@ -104,6 +123,9 @@ class SensorCalibration:
     se: dict[str, float | None] = field(default_factory=dict)
     observable: dict[str, bool] = field(default_factory=dict)
     matrix: tuple[tuple[float, ...], ...] | None = None  # acc frame rotation / gyro g-sensitivity
+    conversion_source: str = ""
+    session: str = ""
+    temp_c: float | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -138,6 +160,8 @@ class Calibration:
     temperature_model: dict[str, Any] | None = None
     comment: str = ""
     format_version: int = FORMAT_VERSION
+    site_gravity: float | None = None
+    site_source: str = ""
 
 
 # --------------------------------------------------------------------------------------------
@@ -151,6 +175,10 @@ def _sensor_doc(s: SensorCalibration) -> dict[str, Any]:
         "raw_unit": s.raw_unit,
         "offset": [float(v) for v in s.offset],
         "scale": [float(v) for v in s.scale],
+        "conversion_source": s.conversion_source,
+        "session": s.session,
+        "temp_c": s.temp_c,
+        "unit": OUTPUT_UNITS[s.sensor],
         "parameters": {
             n: {
                 "value": s.values.get(n),
@@ -164,7 +192,20 @@ def _sensor_doc(s: SensorCalibration) -> dict[str, Any]:
     if s.matrix is not None:
         key = "frame_rotation" if s.sensor == "acc" else "g_sensitivity"
         doc[key] = [[float(v) for v in row] for row in s.matrix]
+    if s.sensor == "gyr" or not np.any(s.vector()[9:12]):
+        t, off = _linear(s)
+        doc["linear"] = {"matrix": t.tolist(), "offset": off.tolist()}
     return doc
+
+
+def _linear(s: SensorCalibration) -> tuple[Array, Array]:
+    """The chain of ``s`` as ``output = T (raw - offset)`` (accelerometer without ``S_nl``; the
+    gyro's g-sensitivity term excluded); also the basis of the imucal export."""
+    if s.sensor == "acc":
+        p = s.vector()
+        return _acc_matrix_of(s), np.array(s.offset) - np.array(s.scale) * p[3:6] / G0
+    q = s.vector()
+    return _gyr_matrix_of(s), np.array(s.offset) - np.array(s.scale) * q[6:9]
 
 
 def _doc(cal: Calibration) -> dict[str, Any]:
@@ -173,12 +214,15 @@ def _doc(cal: Calibration) -> dict[str, Any]:
         "format_version": cal.format_version,
         "unit": cal.unit,
         "session": cal.session,
-        "date": cal.date,
+        "date": cal.date or None,
         "method": cal.method,
         "sensor_model": cal.sensor_model,
         "tool_version": cal.tool_version,
         "input_hashes": dict(sorted(cal.input_hashes.items())),
         "comment": cal.comment,
+        "site": None
+        if cal.site_gravity is None
+        else {"gravity": float(cal.site_gravity), "source": cal.site_source},
         "acc": _sensor_doc(cal.acc),
         "gyr": None if cal.gyr is None else _sensor_doc(cal.gyr),
         "temperature_model": cal.temperature_model,
@@ -248,6 +292,9 @@ def _sensor_from(doc: Any, sensor: Literal["acc", "gyr"], source: str) -> Sensor
     scale = _vec3(doc, "scale", where)
     if any(v == 0 or not math.isfinite(v) for v in scale):
         raise ConfigError(f"{where}.scale: every per-axis scale must be finite and non-zero")
+    temp = doc.get("temp_c")
+    if temp is not None and not isinstance(temp, int | float):
+        raise ConfigError(f"{where}.temp_c: expected a number or null, got {temp!r}")
     return SensorCalibration(
         sensor=sensor,
         raw_unit=raw_unit,
@@ -257,6 +304,9 @@ def _sensor_from(doc: Any, sensor: Literal["acc", "gyr"], source: str) -> Sensor
         se=se,
         observable=obs,
         matrix=matrix,
+        conversion_source=str(doc.get("conversion_source") or ""),
+        session=str(doc.get("session") or ""),
+        temp_c=None if temp is None else float(temp),
     )
 
 
@@ -298,6 +348,16 @@ def loads_calibration(
         if not isinstance(doc.get(key), str):
             raise ConfigError(f"{source}: field {key!r} missing or not a string")
     noise = doc.get("noise")
+    if noise is not None and not (
+        isinstance(noise, dict) and all(isinstance(v, int | float) for v in noise.values())
+    ):
+        raise ConfigError(f"{source}: noise: expected a mapping of names to numbers or null")
+    site = doc.get("site")
+    gravity: float | None = None
+    if site is not None:
+        if not isinstance(site, dict) or not isinstance(site.get("gravity"), int | float):
+            raise ConfigError(f"{source}: site: expected {{gravity: m/s^2, source: ...}} or null")
+        gravity = float(site["gravity"])
     return Calibration(
         unit=doc["unit"],
         session=doc["session"],
@@ -309,9 +369,30 @@ def loads_calibration(
         tool_version=str(doc.get("tool_version") or ""),
         input_hashes={str(k): str(v) for k, v in (doc.get("input_hashes") or {}).items()},
         noise=None if noise is None else {str(k): float(v) for k, v in noise.items()},
-        temperature_model=doc.get("temperature_model"),
+        temperature_model=_temperature_model(doc.get("temperature_model"), source),
         comment=str(doc.get("comment") or ""),
+        site_gravity=gravity,
+        site_source=str((site or {}).get("source") or ""),
     )
+
+
+def _temperature_model(value: Any, source: str) -> dict[str, Any] | None:
+    """A file's ``temperature_model`` checked against :data:`strapcal.thermal.THERMAL`."""
+    if value is None:
+        return None
+    from strapcal.thermal import THERMAL
+
+    where = f"{source}: temperature_model"
+    if not isinstance(value, dict) or not isinstance(value.get("method"), str):
+        raise ConfigError(f"{where}: expected {{method: ..., rows: [...]}} or null")
+    rows = value.get("rows")
+    if not isinstance(rows, list) or not rows:
+        raise ConfigError(f"{where}.rows: expected a non-empty list of thermal model rows")
+    for i, r in enumerate(rows):
+        missing = sorted(set(THERMAL) - set(r)) if isinstance(r, dict) else ["(not a mapping)"]
+        if missing:
+            raise ConfigError(f"{where}.rows[{i}]: missing field {missing[0]!r}")
+    return {"method": value["method"], "rows": rows}
 
 
 def read_calibration(path: str | Path, *, sensor_model: str | None = None) -> Calibration:
@@ -324,10 +405,33 @@ def read_calibration(path: str | Path, *, sensor_model: str | None = None) -> Ca
     return loads_calibration(text, source=str(p), sensor_model=sensor_model)
 
 
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+def check_output_path(path: str | Path) -> Path:
+    """``path`` as an output file: its folder must exist and it must not be a folder.
+
+    Raises
+    ------
+    InputError
+        One line naming the path and what to do.
+    """
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.")
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder; give a file name such as {p / 'unit.cal.json'}")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{p}: folder {parent} does not exist; create it or write elsewhere")
+    return p
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temp file in the same folder, fsync, rename).
+
+    Raises :class:`InputError` (one line, nothing written) for a missing folder.
+    """
+    p = check_output_path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.")
+    except OSError as exc:
+        raise InputError(f"{p}: cannot write ({exc.strerror})") from None
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
@@ -374,19 +478,21 @@ def to_imucal_json(cal: Calibration, *, comment: str | None = None) -> str:
     acc, gyr = cal.acc, cal.gyr
     if gyr is None:
         raise ConfigError("imucal export needs a gyro calibration; this file has none")
+    if cal.temperature_model is not None:
+        raise ConfigError(
+            "imucal export: the calibration has a temperature model and imucal's has none; "
+            "export the file in strapcal format, or the thermal parameters with export-thermal"
+        )
     p = acc.vector()
     if np.any(p[9:12] != 0):
         raise ConfigError(
             "imucal export: accelerometer nonlinearity S_nl is non-zero and imucal's model has "
             "no such term; refit with S_nl fixed at 0"
         )
-    t_a = _acc_matrix_of(acc)
     # F^p = R M D (g0/S_f)(x - o + S_f b / g0)  ->  imucal b_a = o - S_f b / g0
-    b_a = np.array(acc.offset) - np.array(acc.scale) * p[3:6] / G0
+    t_a, b_a = _linear(acc)
     k_a, r_a = _k_r(np.linalg.inv(t_a))
-    q = gyr.vector()
-    t_g = _gyr_matrix_of(gyr)
-    b_g = np.array(gyr.offset) - np.array(gyr.scale) * q[6:9]
+    t_g, b_g = _linear(gyr)
     k_g, r_g = _k_r(np.linalg.inv(t_g))
     # w_o = (x - o)/S_f - G F^p  ->  raw offset K_ga a with K_ga = diag(S_f) G
     k_ga = np.diag(np.array(gyr.scale)) @ gyr.matrix_or_default()
@@ -510,25 +616,43 @@ def from_imucal_json(
 # --------------------------------------------------------------------------------------------
 
 
-def to_kalibr_yaml(cal: Calibration, *, rate_hz: float, rostopic: str = "/imu0") -> str:
+def to_kalibr_yaml(
+    cal: Calibration, *, rate_hz: float, rostopic: str = "/imu0", assume_noise: bool = False
+) -> str:
     """Kalibr ``imu.yaml``: noise densities and random walks (SI), topic and rate.
 
-    Values come from ``cal.noise`` (an Allan analysis) where present, else from
-    :data:`KALIBR_DEFAULT_NOISE`; each default is flagged by a comment in the file.
+    Every noise value comes from ``cal.noise``, the unit's measured noise model. Without one (or
+    with some of the four values missing) the export is refused, unless ``assume_noise``: the
+    missing values are then :data:`KALIBR_ASSUMED_NOISE`, each marked as assumed in the file.
+
+    Raises
+    ------
+    ConfigError
+        A value is not measured and ``assume_noise`` is false.
     """
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ConfigError(f"kalibr export: --rate must be a positive number of Hz, got {rate_hz}")
     noise = dict(cal.noise or {})
+    assumed = [k for k in KALIBR_ASSUMED_NOISE if k not in noise]
+    if assumed and not assume_noise:
+        what = "no measured noise model" if not noise else f"no measured {assumed[0]}"
+        raise ConfigError(
+            f"kalibr export: calibration {cal.unit}/{cal.session} has {what}; measure the "
+            "unit's noise (Allan analysis) or pass --assume-noise to write assumed values, "
+            "marked as such"
+        )
     lines = [
         f"# Kalibr IMU noise model exported by strapcal {cal.tool_version}".rstrip(),
         f"# unit {cal.unit}, session {cal.session}, calibration method {cal.method}",
     ]
-    defaults = [k for k in KALIBR_DEFAULT_NOISE if k not in noise]
-    if defaults:
+    if assumed:
         lines.append(
-            "# DEFAULTS (not measured; run an Allan analysis to replace): " + ", ".join(defaults)
+            "# ASSUMED, NOT MEASURED (--assume-noise; Kalibr's example values for a consumer "
+            "MEMS IMU): " + ", ".join(assumed)
         )
-    for key, default in KALIBR_DEFAULT_NOISE.items():
-        val = noise.get(key, default)
-        tag = "  # default" if key in defaults else "  # from Allan analysis"
+    for key, example in KALIBR_ASSUMED_NOISE.items():
+        val = noise.get(key, example)
+        tag = "  # assumed, not measured" if key in assumed else "  # measured"
         lines.append(f"{key}: {val:.6e}{tag}")
     lines.append(f"rostopic: {rostopic}")
     lines.append(f"update_rate: {float(rate_hz):.6g}")
@@ -542,74 +666,119 @@ def with_provenance(
     return replace(cal, tool_version=tool_version, input_hashes=dict(input_hashes))
 
 
-def calibration_from_coefficients(
-    coefficients: Any,
+def calibration_from_results(
+    results: Sequence[SensorResult],
     *,
     unit: str,
-    session: str,
-    method: str,
     sensor_model: str,
-    acc_raw_unit: str,
-    acc_offset: Any,
-    acc_scale: Any,
-    gyr_raw_unit: str | None = None,
-    gyr_offset: Any = None,
-    gyr_scale: Any = None,
+    site: Site,
+    sessions: Mapping[str, str] | None = None,
     date: str = "",
-    tool_version: str = "",
-    input_hashes: dict[str, str] | None = None,
+    tool_version: str | None = None,
+    input_hashes: Mapping[str, str] | None = None,
+    temperature_model: dict[str, Any] | None = None,
+    noise: Mapping[str, float] | None = None,
+    comment: str = "",
 ) -> Calibration:
-    """Build a :class:`Calibration` from COEFFICIENTS rows of one (unit, session, method).
+    """The :class:`Calibration` of one unit from the calibration core's results: the one way a
+    calibration file is made from a fit (``strapcal calibrate -o`` and the ``calibration.file``
+    stage).
 
-    ``acc_offset``/``acc_scale`` (and the gyro ones) are the per-axis conversion the triad
-    parameters were fitted against (raw units; per g / per deg/s). The gyro part is included
-    when rows with ``sensor == "gyr"`` exist.
+    Parameters
+    ----------
+    results
+        One accelerometer :class:`~strapcal.calibration.result.SensorResult` and at most one
+        gyro result, all of one method. A gyro result that determined nothing is left out (the
+        file then has no gyro part, and ``apply`` writes no gyro values).
+    unit, sensor_model
+        The unit and its sensor model (``""``: none, the raw units are SI-like or counts whose
+        conversion came from the data).
+    site
+        The gravity the fits used.
+    sessions
+        The session of each sensor's result (``{"acc": ..., "gyr": ...}``); the file's
+        ``session`` lists them.
+    date, tool_version, input_hashes
+        Provenance: the recording's date (``""``: unknown), the strapcal version (default this
+        one) and the sha256 of each input.
+    temperature_model, noise
+        The unit's temperature model (``{"method", "rows"}``, see the module docstring) and its
+        measured Kalibr noise values, where it has them.
+
+    Raises
+    ------
+    ConfigError
+        No accelerometer result, two results of one sensor, or results of different methods.
     """
-    import polars as pl
-
-    rows = coefficients.filter(
-        (pl.col("unit") == unit) & (pl.col("session") == session) & (pl.col("method") == method)
-    )
-
-    def part(sensor: Literal["acc", "gyr"], raw_unit: str, off: Any, sc: Any) -> SensorCalibration:
-        r = rows.filter(pl.col("sensor") == sensor)
-        names = ACC_PARAMS if sensor == "acc" else GYR_PARAMS
-        d = {x["parameter"]: x for x in r.iter_rows(named=True)}
-        missing = [n for n in names if n not in d]
-        if missing:
-            raise ConfigError(
-                f"coefficients: {unit}/{session}/{method} has no {sensor} parameter {missing[0]!r}"
-            )
-        return SensorCalibration(
-            sensor=sensor,
-            raw_unit=raw_unit,
-            offset=tuple(float(v) for v in np.broadcast_to(off, (3,))),  # type: ignore[arg-type]
-            scale=tuple(float(v) for v in np.broadcast_to(sc, (3,))),  # type: ignore[arg-type]
-            values={n: d[n]["value"] for n in names},
-            se={n: d[n]["se"] for n in names},
-            observable={n: bool(d[n]["observable"]) for n in names},
+    by: dict[str, SensorResult] = {}
+    for r in results:
+        if r.sensor in by:
+            raise ConfigError(f"calibration of {unit}: two {r.sensor} results; give one each")
+        by[r.sensor] = r
+    if "acc" not in by:
+        raise ConfigError(f"calibration of {unit}: no accelerometer result")
+    methods = sorted({r.method for r in by.values()})
+    if len(methods) != 1:
+        raise ConfigError(
+            f"calibration of {unit}: results of several methods ({', '.join(methods)}); a "
+            "calibration file holds one"
         )
+    sess = dict(sessions or {})
 
-    acc = part("acc", acc_raw_unit, acc_offset, acc_scale)
-    has_gyr = rows.filter(pl.col("sensor") == "gyr").height > 0
-    gyr = None
-    if has_gyr:
-        if gyr_raw_unit is None or gyr_offset is None or gyr_scale is None:
+    def part(r: SensorResult) -> SensorCalibration:
+        values = {n: finite_or_none(r.params.get(n)) for n in r.names}
+        cal = SensorCalibration(
+            sensor=r.sensor,
+            raw_unit=r.conversion.raw_unit,
+            offset=r.conversion.offset,
+            scale=r.conversion.scale,
+            values=values,
+            se={n: finite_or_none(r.se.get(n)) for n in r.names},
+            observable={n: bool(r.observable.get(n)) for n in r.names},
+            conversion_source=r.conversion.source,
+            session=sess.get(r.sensor, ""),
+            temp_c=finite_or_none(r.temp_c),
+        )
+        if not np.array_equal(cal.vector(), np.asarray(r.vector, dtype=np.float64)):
             raise ConfigError(
-                "calibration: gyro rows present but no gyro raw unit/conversion given"
+                f"calibration of {unit}: the {r.sensor} {r.method} result corrects data with "
+                "parameters it does not state; cannot write it as a file"
             )
-        gyr = part("gyr", gyr_raw_unit, gyr_offset, gyr_scale)
+        return cal
+
+    gyr = by.get("gyr")
+    named = list(dict.fromkeys(v for k in ("acc", "gyr") if (v := sess.get(k))))
     return Calibration(
         unit=unit,
-        session=session,
+        session=",".join(named),
         date=date,
-        method=method,
+        method=methods[0],
         sensor_model=sensor_model,
-        acc=acc,
-        gyr=gyr,
-        tool_version=tool_version,
+        acc=part(by["acc"]),
+        gyr=part(gyr) if gyr is not None and gyr.determined else None,
+        tool_version=__version__ if tool_version is None else tool_version,
         input_hashes=dict(input_hashes or {}),
+        noise=None if noise is None else {str(k): float(v) for k, v in noise.items()},
+        temperature_model=temperature_model,
+        comment=comment,
+        site_gravity=float(site.gravity),
+        site_source=site.source,
     )
+
+
+def temperature_model_of(thermal: Any, *, unit: str, method: str) -> dict[str, Any] | None:
+    """The ``temperature_model`` of a file from a :data:`strapcal.thermal.THERMAL` table: the
+    rows of ``unit`` and ``method`` fitted over both directions (``None`` when there are none)."""
+    import polars as pl
+
+    if thermal is None or thermal.height == 0:
+        return None
+    rows = thermal.filter(
+        (pl.col("unit") == unit) & (pl.col("method") == method) & (pl.col("direction") == "all")
+    ).sort(["sensor", "parameter"])
+    if rows.height == 0:
+        return None
+    return {"method": method, "rows": rows.to_dicts()}
 
 
 def noise_from_allan(results: Any) -> dict[str, float]:
@@ -618,7 +787,8 @@ def noise_from_allan(results: Any) -> dict[str, float]:
     The white-noise coefficient ``N`` (``random_walk``: deg/sqrt(h) for gyros, m/s/sqrt(h) for
     accelerometers) is the continuous-time noise density Kalibr wants, converted to SI per
     sqrt(Hz) and averaged over the axes. Kalibr's bias random walks (``K``, the +1/2 slope) are not
-    read off by that analysis, so they are left to :data:`KALIBR_DEFAULT_NOISE` (flagged).
+    read off by that analysis, so a Kalibr export needs them measured otherwise (or
+    ``--assume-noise``).
     """
     acc = [float(r.random_walk) / 60.0 for r in results if str(r.channel).startswith("acc")]
     gyr = [

@@ -1,11 +1,14 @@
 """Commands ``apply``, ``export`` and ``import-cal``: use and exchange calibration files.
 
 ``strapcal apply CAL RAW -o OUT``
-    Calibrate raw samples (SAMPLES Parquet or CSV with ``acc_x..gyr_z``); the raw units and
-    sensor model come from ``session.yaml`` beside RAW or from ``--acc-unit``/``--gyr-unit``/
-    ``--sensor-model``, and must match the calibration.
-``strapcal export CAL --format imucal|kalibr|strapcal|yaml -o OUT``
-    Write the calibration in another format (Kalibr needs ``--rate``).
+    Calibrate raw samples (SAMPLES Parquet or CSV with ``acc_x..gyr_z``); the unit, raw units
+    and sensor model come from ``--unit``/``--acc-unit``/``--gyr-unit``/``--sensor-model``, a
+    ``session.yaml`` beside RAW, or RAW's ``unit`` column, and must match the calibration
+    (otherwise nothing is written).
+``strapcal export CAL|UNIT --format imucal|kalibr|strapcal|yaml -o OUT``
+    Write the calibration in another format (Kalibr needs ``--rate``, and a measured noise model
+    or ``--assume-noise``). ``UNIT`` reads the unit's calibration file the project's
+    ``calibration.file`` stage wrote (``-C PROJECT``).
 ``strapcal import-cal FILE --unit U --session S --sensor-model M -o OUT``
     Convert an imucal JSON calibration into a strapcal calibration file.
 """
@@ -17,7 +20,7 @@ from typing import Annotated
 
 import typer
 
-from strapcal.cli._common import fail
+from strapcal.cli._common import PROJECT_HELP, fail, os_error
 
 __all__ = ["register"]
 
@@ -38,56 +41,156 @@ def _read_samples(path: Path):  # type: ignore[no-untyped-def]
 
 
 def apply_cmd(
-    cal: Annotated[Path, typer.Argument(help="strapcal calibration file (.json/.yaml)")],
-    raw: Annotated[Path, typer.Argument(help="raw samples (.parquet or .csv, SAMPLES columns)")],
-    out: Annotated[Path, typer.Option("-o", "--out", help="output file (.parquet or .csv)")],
-    acc_unit: Annotated[str | None, typer.Option(help="raw accelerometer unit of RAW")] = None,
-    gyr_unit: Annotated[str | None, typer.Option(help="raw gyro unit of RAW")] = None,
-    sensor_model: Annotated[str | None, typer.Option(help="sensor model of RAW")] = None,
+    cal: Annotated[
+        Path, typer.Argument(metavar="CAL", help="strapcal calibration file (.json/.yaml)")
+    ],
+    raw: Annotated[
+        Path,
+        typer.Argument(metavar="RAW", help="raw samples (.parquet or .csv, SAMPLES columns)"),
+    ],
+    out: Annotated[
+        Path, typer.Option("-o", "--out", metavar="FILE", help="output file (.parquet or .csv)")
+    ],
+    acc_unit: Annotated[
+        str | None, typer.Option(metavar="UNIT", help="raw accelerometer unit of RAW")
+    ] = None,
+    gyr_unit: Annotated[
+        str | None, typer.Option(metavar="UNIT", help="raw gyro unit of RAW")
+    ] = None,
+    sensor_model: Annotated[
+        str | None, typer.Option(metavar="NAME", help="sensor model of RAW")
+    ] = None,
+    unit: Annotated[
+        str | None,
+        typer.Option(
+            "--unit",
+            metavar="NAME",
+            help="unit that recorded RAW (default: its session.yaml or unit column); it must be "
+            "the calibration's",
+        ),
+    ] = None,
 ) -> None:
-    """Apply a calibration to raw samples: calibrated acc in m/s^2 and gyr in deg/s."""
+    """Apply a calibration to raw samples: calibrated acc in m/s^2 and gyr in deg/s.
+
+    The recording must be of the calibration's unit, sensor model and raw units (from --unit and
+    the other options, a session.yaml beside RAW, or RAW's unit column); otherwise nothing is
+    written.
+    """
     from strapcal.apply import apply_calibration
-    from strapcal.calfile import read_calibration
+    from strapcal.calfile import check_output_path, read_calibration
     from strapcal.datasets import parse_session_yaml
-    from strapcal.errors import StrapcalError
+    from strapcal.errors import InputError, StrapcalError
 
     try:
+        check_output_path(out)
         c = read_calibration(cal)
         meta_file = raw.parent / "session.yaml"
-        if (acc_unit is None or gyr_unit is None) and meta_file.is_file():
+        if meta_file.is_file():
             meta = parse_session_yaml(meta_file.read_bytes(), source=str(meta_file))
             acc_unit = acc_unit or meta.raw_units.get("acc")
             gyr_unit = gyr_unit or meta.raw_units.get("gyr")
             sensor_model = sensor_model or meta.sensor_model
+            unit = unit or meta.unit
         if acc_unit is None or gyr_unit is None:
             fail(
                 f"{raw}: raw units unknown; pass --acc-unit and --gyr-unit or put a "
                 "session.yaml beside it"
             )
         samples = _read_samples(raw)
+        if unit is None and "unit" not in samples.columns:
+            raise InputError(
+                f"{raw}: the unit that recorded it is unknown; pass --unit (the calibration is "
+                f"for unit {c.unit!r})"
+            )
         result = apply_calibration(
-            c, samples, acc_raw_unit=acc_unit, gyr_raw_unit=gyr_unit, sensor_model=sensor_model
+            c,
+            samples,
+            acc_raw_unit=acc_unit,
+            gyr_raw_unit=gyr_unit,
+            sensor_model=sensor_model,
+            unit=unit,
         )
     except StrapcalError as exc:
         fail(str(exc))
     tmp = out.with_name(f".{out.name}.tmp")
-    if out.suffix.lower() == ".csv":
-        result.write_csv(tmp)
-    else:
-        result.write_parquet(tmp)
-    tmp.replace(out)
+    try:
+        if out.suffix.lower() == ".csv":
+            result.write_csv(tmp)
+        else:
+            result.write_parquet(tmp)
+        tmp.replace(out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        fail(os_error(exc, fallback=out))
+
+
+#: The registered name of the stage whose output ``export UNIT`` reads.
+CALIBRATION_STAGE = "calibration.file"
+
+
+def _project_calibration(unit: str, project: Path | None) -> tuple[str, str]:
+    """``(text, source)`` of ``unit``'s calibration file written by the project's pipeline."""
+    from strapcal import api
+    from strapcal.errors import ConfigError
+
+    root = Path(".") if project is None else project
+    if not (root / "pipeline.yaml").is_file():
+        raise ConfigError(
+            f"{unit}: no such calibration file, and {root.resolve()} is not a project (no "
+            "pipeline.yaml); give a file or -C PROJECT"
+        )
+    pipe = api.load_project(project=root)
+    names = [n for n, d in pipe.stages.items() if d.uses == CALIBRATION_STAGE]
+    if not names:
+        raise ConfigError(
+            f"{pipe.root / 'pipeline.yaml'}: no stage uses {CALIBRATION_STAGE!r}, so the project "
+            "writes no calibration files; add one (see 'strapcal stages')"
+        )
+    if unit not in pipe.units:
+        raise ConfigError(
+            f"{unit}: neither a calibration file nor a unit of the project "
+            f"(units: {', '.join(pipe.units[:8])}{', ...' if len(pipe.units) > 8 else ''})"
+        )
+    res = api.show(project=pipe, instance=f"{names[0]}@{unit}", output="calibration")
+    return Path(res.path).read_text(encoding="utf-8"), f"{names[0]}@{unit}"
 
 
 def export_cmd(
-    cal: Annotated[Path, typer.Argument(help="strapcal calibration file")],
-    fmt: Annotated[str, typer.Option("--format", help="imucal | kalibr | strapcal | yaml")],
-    out: Annotated[Path, typer.Option("-o", "--out", help="output file")],
-    rate: Annotated[float | None, typer.Option(help="IMU rate [Hz] (kalibr)")] = None,
-    rostopic: Annotated[str, typer.Option(help="IMU topic (kalibr)")] = "/imu0",
+    cal: Annotated[
+        str,
+        typer.Argument(
+            metavar="CAL|UNIT",
+            help="strapcal calibration file, or a unit of the project (its calibration.file "
+            "output, e.g. reports/UNIT.cal.json)",
+        ),
+    ],
+    fmt: Annotated[
+        str, typer.Option("--format", metavar="FORMAT", help="imucal | kalibr | strapcal | yaml")
+    ],
+    out: Annotated[Path, typer.Option("-o", "--out", metavar="FILE", help="output file")],
+    rate: Annotated[float | None, typer.Option(metavar="HZ", help="IMU rate [Hz] (kalibr)")] = None,
+    rostopic: Annotated[str, typer.Option(metavar="TOPIC", help="IMU topic (kalibr)")] = "/imu0",
+    assume_noise: Annotated[
+        bool,
+        typer.Option(
+            "--assume-noise",
+            help="kalibr without a measured noise model: write Kalibr's example values, marked "
+            "as assumed in the file",
+        ),
+    ] = False,
+    project: Annotated[
+        Path | None, typer.Option("--project", "-C", metavar="DIR", help=PROJECT_HELP)
+    ] = None,
 ) -> None:
-    """Export a calibration as imucal JSON, Kalibr imu.yaml, or strapcal JSON/YAML."""
+    """Export a calibration as imucal JSON, Kalibr imu.yaml, or strapcal JSON/YAML.
+
+    Kalibr noise densities and random walks come only from the unit's measured noise model;
+    without one the export is refused unless --assume-noise.
+    """
     from strapcal.calfile import (
+        check_output_path,
         dumps_calibration,
+        loads_calibration,
         read_calibration,
         to_imucal_json,
         to_kalibr_yaml,
@@ -96,22 +199,27 @@ def export_cmd(
     from strapcal.errors import StrapcalError
 
     try:
-        c = read_calibration(cal)
+        check_output_path(out)
+        if fmt not in ("imucal", "kalibr", "strapcal", "json", "yaml"):
+            fail(f"--format {fmt!r}: use imucal, kalibr, strapcal or yaml")
+        if Path(cal).is_file():
+            c = read_calibration(cal)
+        else:
+            text, source = _project_calibration(cal, project)
+            c = loads_calibration(text, source=source)
         if fmt == "imucal":
             text = to_imucal_json(c)
         elif fmt == "kalibr":
             if rate is None:
                 fail("kalibr export needs --rate (the IMU sample rate in Hz)")
-            text = to_kalibr_yaml(c, rate_hz=rate, rostopic=rostopic)
+            text = to_kalibr_yaml(c, rate_hz=rate, rostopic=rostopic, assume_noise=assume_noise)
         elif fmt in ("strapcal", "json"):
             text = dumps_calibration(c)
-        elif fmt == "yaml":
-            text = dumps_calibration(c, fmt="yaml")
         else:
-            fail(f"--format {fmt!r}: use imucal, kalibr, strapcal or yaml")
+            text = dumps_calibration(c, fmt="yaml")
+        write_text_atomic(out, text)
     except StrapcalError as exc:
         fail(str(exc))
-    write_text_atomic(out, text)
 
 
 def import_cmd(

@@ -8,7 +8,10 @@ fits with the functions of the fit stages, so a project and this command give th
 coefficients for the same recording.
 
 Output: coefficients, segments and residuals (``--json``: one JSON document on stdout with
-``method``, ``coefficients``, ``segments``, ``residuals``, ``conversions`` and ``gyro``). A fit that
+``method``, ``coefficients``, ``segments``, ``residuals``, ``conversions`` and ``gyro``).
+``-o FILE`` also writes the calibration file of the reported method
+(:func:`strapcal.calfile.calibration_from_results`; what ``apply`` and ``export`` read),
+atomically; a folder that does not exist is an error before any work. A fit that
 fails or does not converge is a one-line error on stderr and exit code 1, never a result. A
 recording that cannot calibrate the gyro (no rate plateaus, too few usable rotations) still gives
 the accelerometer, with the reason on stderr; ``--require gyr`` makes that an error.
@@ -43,6 +46,9 @@ Raw counts of a sensor nobody described: --raw-units acc=counts,gyr=counts takes
 (offset, scale) from the data itself. A sensor-model YAML file (--sensor-model FILE) declares
 nominal offsets, scales and rails instead.
 
+-o FILE writes the calibration file (conversion, parameters with standard errors, site, method,
+input hashes) that apply and export read; --unit names the unit it is for.
+
 A fit that does not converge is an error (exit 1), never a result.
 
 Examples:
@@ -50,6 +56,7 @@ $ strapcal calibrate tilt.csv --protocol eighteen_position
 $ strapcal calibrate raw.parquet --protocol eighteen_position --sensor-model adxl202_adxrs150 --rate-file rate.parquet --json
 $ strapcal calibrate acc.txt --gyro-file gyr.txt --protocol handheld --raw-units acc=counts,gyr=counts --json
 $ strapcal calibrate example_ferraris_session.csv --protocol ferraris --sample-rate 102.4 --json
+$ strapcal calibrate session.csv --protocol ferraris --unit imu-7 -o imu-7.cal.json
 """
 
 
@@ -139,6 +146,29 @@ def _pin_blas_threads() -> None:
         return
     for name, value in _BLAS_THREAD_ENV.items():
         os.environ.setdefault(name, value)
+
+
+def _write_calibration(
+    output: Path, result: Any, *, unit: str, sensor_model: str, site: Any, inputs: list[Path]
+) -> None:
+    """Write the calibration file of ``result``'s reported method (atomically)."""
+    from strapcal.calfile import calibration_from_results, dumps_calibration, write_text_atomic
+    from strapcal.datasets import sha256_file
+
+    cal = result.calibration
+    parts = [cal.results[(s, cal.method)] for s in ("acc", "gyr") if (s, cal.method) in cal.results]
+    names = [p.name for p in inputs]
+    keys = names if len(set(names)) == len(names) else [str(p) for p in inputs]
+    c = calibration_from_results(
+        parts,
+        unit=unit,
+        sensor_model=sensor_model,
+        site=site,
+        sessions={r.sensor: inputs[0].stem for r in parts},
+        input_hashes={k: sha256_file(p) for k, p in zip(keys, inputs, strict=True)},
+    )
+    fmt = "yaml" if output.suffix.lower() in (".yaml", ".yml") else "json"
+    write_text_atomic(output, dumps_calibration(c, fmt=fmt))  # type: ignore[arg-type]
 
 
 def register(app: typer.Typer) -> None:
@@ -261,6 +291,25 @@ def register(app: typer.Typer) -> None:
         as_json: Annotated[
             bool, typer.Option("--json", help="Print one JSON document on stdout.")
         ] = False,
+        output: Annotated[
+            Path | None,
+            typer.Option(
+                "-o",
+                "--output",
+                metavar="FILE",
+                help="Write the calibration file of the reported method (.json, or .yaml/.yml) "
+                "for apply and export.",
+            ),
+        ] = None,
+        unit: Annotated[
+            str | None,
+            typer.Option(
+                "--unit",
+                metavar="NAME",
+                help="Unit the calibration file is for (default: the recording's file name "
+                "without suffix); apply refuses recordings of other units.",
+            ),
+        ] = None,
     ) -> None:
         """Calibrate the accelerometer and gyro triads of one recording; no project needed."""
         from strapcal.errors import StrapcalError
@@ -273,6 +322,12 @@ def register(app: typer.Typer) -> None:
 
             if sensor_model is not None and sensor_preset is not None:
                 raise ConfigError("give --sensor-model once (--sensor-preset is its old name)")
+            if output is not None:
+                from strapcal.calfile import check_output_path
+
+                check_output_path(output)
+            model = _sensor_model(sensor_model or sensor_preset)
+            site = _site(gravity, latitude, height)
             result = calibrate_file(
                 file,
                 protocol=protocol,
@@ -281,17 +336,27 @@ def register(app: typer.Typer) -> None:
                 sections=sections,
                 rate_file=rate_file,
                 rate_protocol=rate_protocol,
-                sensor_model=_sensor_model(sensor_model or sensor_preset),
+                sensor_model=model,
                 raw_units=parse_raw_units(raw_units) if raw_units is not None else None,
                 sample_rate_hz=sample_rate,
                 time_unit=time_unit,
-                site=_site(gravity, latitude, height),
+                site=site,
                 method=method,
                 require_gyro=_require(require),
                 bits=bits,
                 signed=signed,
                 nonlinearity=nonlinearity,
             )
+            if output is not None:
+                inputs = [file, gyro_file, sections, rate_file]
+                _write_calibration(
+                    output,
+                    result,
+                    unit=unit or file.stem,
+                    sensor_model="" if model is None else model.name,
+                    site=site,
+                    inputs=[p for p in inputs if p is not None],
+                )
         except StrapcalError as exc:
             fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
         doc = result.document()

@@ -82,6 +82,20 @@ stages:
     outs:
       html: reports/{unit}.html
 
+  # The unit's calibration file of the certified method (give it the report's params.method):
+  # what `strapcal apply`, `strapcal export UNIT` and `strapcal export FILE` read.
+  calibration:
+    uses: calibration.file
+    foreach: units
+    deps:
+      sessions: ingest.sessions
+      axis_coefficients: axis.coefficients
+      acc_coefficients: acc_triad.coefficients
+      gyr_coefficients: gyr_triad.coefficients
+      thermal: thermal.thermal
+    outs:
+      calibration: reports/{unit}.cal.json
+
   registry:
     uses: fleet.registry
     collect: units
