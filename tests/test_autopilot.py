@@ -185,8 +185,12 @@ def test_ardupilot_file_loads_in_pymavlink_and_corrects_like_its_firmware(
     assert params["INS_TCAL2_ENABLE"] == 1
     assert params["INS_TCAL2_TMIN"] == 0.0 and params["INS_TCAL2_TMAX"] == 60.0
     assert params["INS_ACC2_CALTEMP"] == 22.0 and params["INS_GYR2_CALTEMP"] == 22.0
-    said = "fixed reference temperature T0 = 35 C" if tref == "35" else "midpoint of TMIN and TMAX"
-    assert said in text.splitlines()[1]
+    said = (
+        "current firmware: fixed reference temperature T0 = 35 C"
+        if tref == "35"
+        else "older firmware: reference T0 = midpoint of TMIN and TMAX = 30 C"
+    )
+    assert text.splitlines()[1].startswith(f"# Targets {said}")
     for tag, sensor in (("ACC", "acc"), ("GYR", "gyr")):
         for axis in "xyz":
             for t in (5.0, 40.0, 55.0, 70.0):

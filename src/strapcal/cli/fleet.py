@@ -19,12 +19,32 @@ from strapcal.cli._common import PROJECT_HELP, check_lock, fail, help_text, os_e
 __all__ = ["register"]
 
 
+def _instance_frames(
+    pipe: Any, stage_names: list[str], output: str, unit: str | None = None
+) -> list[Any]:
+    """The ``output`` table of every run instance of the named stages (of ``unit`` only, when
+    given, for per-unit stages), in instance order."""
+    import polars as pl
+
+    from strapcal import api
+    from strapcal.pipeline.lockfile import read_lock
+
+    lock = read_lock(pipe.root).get("instances", {})
+    frames = []
+    for inst in sorted(lock):
+        stage_name, _, inst_unit = inst.partition("@")
+        if stage_name not in stage_names or (unit is not None and inst_unit not in ("", unit)):
+            continue
+        res = api.show(project=pipe, instance=inst, output=output)
+        frames.append(pl.read_parquet(res.path))
+    return frames
+
+
 def _outputs(project: Path | None, uses: str, output: str) -> Any:
     """Stack the named output of every instance of the stage registered as ``uses``."""
     import polars as pl
 
     from strapcal import api
-    from strapcal.pipeline.lockfile import read_lock
 
     pipe = api.load_project(project=project)
     names = [name for name, decl in pipe.stages.items() if decl.uses == uses]
@@ -32,19 +52,33 @@ def _outputs(project: Path | None, uses: str, output: str) -> Any:
         raise _Missing(
             f"{pipe.root / 'pipeline.yaml'}: no stage uses {uses!r}; add one to the pipeline"
         )
-    lock = read_lock(pipe.root).get("instances", {})
-    frames = []
-    for inst in sorted(lock):
-        stage_name = inst.split("@", 1)[0]
-        if stage_name not in names:
-            continue
-        res = api.show(project=pipe, instance=inst, output=output)
-        frames.append(pl.read_parquet(res.path))
+    frames = _instance_frames(pipe, names, output)
     if not frames:
         raise _Missing(
             f"stage {names[0]!r} ({uses}) has not been run yet: run 'strapcal run {names[0]}'"
         )
     return pl.concat(frames, how="diagonal_relaxed")
+
+
+def _model_sessions(project: Path | None, unit: str) -> Any:
+    """The SESSIONS rows of ``unit`` that the project's ``thermal.fit`` stage read (``None``
+    when it reads none)."""
+    import polars as pl
+
+    from strapcal import api
+
+    pipe = api.load_project(project=project)
+    frames = []
+    for decl in pipe.stages.values():
+        if decl.uses != "thermal.fit":
+            continue
+        for dep in decl.deps:
+            if dep.role == "sessions":
+                frames += _instance_frames(pipe, [dep.stage], dep.output, unit)
+    if not frames:
+        return None
+    sessions = pl.concat(frames, how="diagonal_relaxed")
+    return sessions.filter(pl.col("unit") == unit) if "unit" in sessions.columns else sessions
 
 
 class _Missing(Exception):
@@ -260,15 +294,112 @@ def audit_cmd(
     _print_frame(result.select([c for c in _AUDIT_TABLE_COLUMNS if c in result.columns]), False)
 
 
+_UINT32_MAX = 2**32 - 1
+
+
+def _parse_device_id(text: str) -> int:
+    """``--device-id``: a decimal or ``0x`` hexadecimal unsigned 32-bit integer."""
+    s = text.strip()
+    try:
+        value = int(s, 16) if s.lower().startswith("0x") else int(s, 10)
+    except ValueError:
+        fail(
+            f"--device-id {text!r}: not an integer; give the sensor's PX4 device_id "
+            "(decimal, e.g. 2490378, or hexadecimal, e.g. 0x26000a)"
+        )
+    if not 0 <= value <= _UINT32_MAX:
+        fail(f"--device-id {text!r}: PX4 device ids are 0 .. {_UINT32_MAX} (unsigned 32-bit)")
+    return value
+
+
+def _session_device_id(sessions: Any, unit: str, instance: int) -> int:
+    """The one non-zero ``device_id`` of the unit's sessions; exits with the reason otherwise."""
+    ids: list[int] = []
+    if sessions is not None and "device_id" in sessions.columns:
+        ids = sorted({int(v) for v in sessions["device_id"].drop_nulls().to_list()})
+    nonzero = [i for i in ids if i != 0]
+    if len(nonzero) > 1:
+        fail(
+            f"unit {unit!r}: its sessions come from sensors with different device ids "
+            f"({', '.join(str(i) for i in nonzero)}); give --device-id N for the one this file "
+            "is for"
+        )
+    if not nonzero:
+        why = "is 0" if ids else "is not known"
+        fail(
+            f"unit {unit!r}: the PX4 device_id of its sessions {why}, and PX4 applies "
+            f"TC_A{instance}_*/TC_G{instance}_* only to the sensor whose device_id equals "
+            f"TC_A{instance}_ID/TC_G{instance}_ID (an ID of 0 matches none); import the "
+            "sensor's ULog (it keeps device_id), or give --device-id N (--device-id 0 writes "
+            "a zero ID on purpose)"
+        )
+    return nonzero[0]
+
+
+def _file_model(path: Path) -> tuple[Any, Any]:
+    """``(calibration, thermal model)`` of a calibration file; exits when it has no model."""
+    import polars as pl
+
+    from strapcal.calfile import read_calibration
+    from strapcal.thermal import THERMAL, models_from_frame
+
+    try:
+        cal = read_calibration(path)
+    except _errors() as exc:
+        fail(str(exc))
+    doc = cal.temperature_model
+    if doc is None:
+        fail(
+            f"{path}: the calibration of unit {cal.unit!r} (session {cal.session}, method "
+            f"{cal.method}) has no temperature model: PX4 and ArduPilot compensate the bias "
+            "as a polynomial in temperature, which needs calibrations at several temperatures "
+            "(a project's thermal.fit stage); export the unit from its project instead"
+        )
+    try:
+        (model,) = models_from_frame(pl.DataFrame(doc["rows"], schema=THERMAL)).values()
+    except (ValueError, TypeError, KeyError, pl.exceptions.PolarsError) as exc:
+        fail(f"{path}: temperature_model: not a table of thermal model rows ({exc})")
+    return cal, model
+
+
 def export_thermal_cmd(
-    unit: str = typer.Argument(..., help="The unit whose temperature model to export."),
+    source: str = typer.Argument(
+        ...,
+        metavar="UNIT|FILE",
+        help="The unit whose temperature model to export, or a calibration file "
+        "(.json/.yaml) that holds one.",
+    ),
     fmt: str = typer.Option(
         ..., "--format", help="px4 (TC_* parameters) or ardupilot (INS_TCALn_*)."
     ),
     instance: int | None = typer.Option(
         None,
         "--instance",
+        metavar="N",
         help="Sensor instance: PX4 0-3 (default 0), ArduPilot IMU 1-3 (default 1).",
+    ),
+    device_id: str | None = typer.Option(
+        None,
+        "--device-id",
+        metavar="N",
+        help="PX4: the device_id of the accelerometer and gyro (TC_An_ID, TC_Gn_ID), decimal or "
+        "0x hexadecimal. Default: the device_id of the unit's imported PX4 log; 0 writes a zero "
+        "ID on purpose.",
+    ),
+    ardupilot_tref: str = typer.Option(
+        "35",
+        "--ardupilot-tref",
+        metavar="35|midpoint",
+        help="ArduPilot firmware convention of the reference temperature: 35 (current "
+        "firmware, fixed 35 C) or midpoint (older firmware, the midpoint of TMIN and TMAX).",
+    ),
+    cal_temp: float | None = typer.Option(
+        None,
+        "--cal-temp",
+        metavar="C",
+        help="ArduPilot: the temperature at which the autopilot's own accelerometer and gyro "
+        "offsets were calibrated (INS_ACCn_CALTEMP, INS_GYRn_CALTEMP). Default: the reference "
+        "temperature, marked in the file as not measured.",
     ),
     output: Path | None = typer.Option(
         None, "-o", "--output", help="Write here instead of stdout."
@@ -277,31 +408,85 @@ def export_thermal_cmd(
 ) -> None:
     """Export a unit's bias temperature model as autopilot parameters.
 
+    PX4: a QGroundControl parameter file. TC_A0_ID and TC_G0_ID are the device_id of the
+    imported log's sessions, or --device-id; PX4 applies the calibration only to the sensor with
+    that id, so a missing or zero id is refused (--device-id 0 writes one on purpose).
+    ArduPilot: a Mission Planner / MAVProxy .param file (NAME,VALUE lines) with INS_TCALn_* and
+    INS_ACCn_CALTEMP/INS_GYRn_CALTEMP; the file says which firmware convention of the reference
+    temperature it targets (--ardupilot-tref). A calibration without a temperature model is
+    refused.
+
     Examples:
-    $ strapcal export-thermal sim-0001 --format px4 -o sim-0001.params
-    $ strapcal export-thermal sim-0001 --format ardupilot --instance 2
+    $ strapcal export-thermal px4-0001 --format px4 -o px4-0001.params
+    $ strapcal export-thermal sim-0001 --format px4 --device-id 2490378
+    $ strapcal export-thermal sim-0001 --format ardupilot --instance 2 --cal-temp 24.5
+    $ strapcal export-thermal unit.cal.json --format ardupilot --ardupilot-tref midpoint
     """
-    from strapcal.autopilot import ardupilot_params, px4_params
+    from strapcal.autopilot import ARDUPILOT_TREFS, ardupilot_params, px4_params
     from strapcal.thermal import models_from_frame
 
     if fmt not in ("px4", "ardupilot"):
         fail(f"--format {fmt!r}: use px4 or ardupilot")
+    if ardupilot_tref not in ARDUPILOT_TREFS:
+        fail(
+            f"--ardupilot-tref {ardupilot_tref!r}: use 35 (current ArduPilot firmware) or "
+            "midpoint (older firmware)"
+        )
+    if fmt == "px4" and (ardupilot_tref != "35" or cal_temp is not None):
+        fail("--ardupilot-tref and --cal-temp apply to --format ardupilot, not px4")
+    if fmt == "ardupilot" and device_id is not None:
+        fail("--device-id applies to --format px4 (ArduPilot's INS_TCALn_* have no device id)")
+    chosen_id = None if device_id is None else _parse_device_id(device_id)
     if output is not None and output.is_dir():
         fail(f"--output {output}: is a directory; give a file name")
-    check_lock(project)
-    try:
-        models = models_from_frame(_outputs(project, "thermal.fit", "thermal"))
-        if unit not in models:
-            raise _Missing(
-                f"unit {unit!r} has no temperature model (units with one: "
+    if output is not None and not output.parent.is_dir():
+        fail(f"--output {output}: folder {output.parent} does not exist; create it first")
+    slot = (0 if fmt == "px4" else 1) if instance is None else instance
+    as_file = Path(source).suffix.lower() in (".json", ".yaml", ".yml") or Path(source).is_file()
+    file_id: int | None = None
+    if as_file:
+        cal, model = _file_model(Path(source))
+        file_id = getattr(cal, "device_id", None)
+    else:
+        check_lock(project)
+        try:
+            models = models_from_frame(_outputs(project, "thermal.fit", "thermal"))
+        except _errors() as exc:
+            fail(str(exc))
+        if source not in models:
+            fail(
+                f"unit {source!r} has no temperature model (units with one: "
                 f"{', '.join(sorted(models)) or 'none'}); it needs sessions at several "
                 "temperatures (--temperature-setpoint) and a 'strapcal run' of the thermal stage"
             )
-        model = models[unit]
+        model = models[source]
+    try:
         if fmt == "px4":
-            text = px4_params(model, instance=0 if instance is None else instance)
+            if chosen_id is None:
+                if as_file:
+                    if not file_id:
+                        fail(
+                            f"{source}: the calibration file holds no PX4 device_id, and PX4 "
+                            f"applies TC_A{slot}_*/TC_G{slot}_* only to the sensor whose "
+                            "device_id matches; give --device-id N (--device-id 0 writes a "
+                            "zero ID on purpose)"
+                        )
+                    chosen_id = int(file_id)
+                else:
+                    chosen_id = _session_device_id(_model_sessions(project, source), source, slot)
+            text = px4_params(
+                model,
+                instance=slot,
+                device_ids={"acc": chosen_id, "gyr": chosen_id},
+                allow_zero_id=chosen_id == 0,
+            )
         else:
-            text = ardupilot_params(model, imu=1 if instance is None else instance)
+            text = ardupilot_params(
+                model,
+                imu=slot,
+                tref="midpoint" if ardupilot_tref == "midpoint" else "35",
+                cal_temp=cal_temp,
+            )
     except _errors() as exc:
         fail(str(exc))
     if output is None:
