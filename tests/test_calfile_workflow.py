@@ -224,9 +224,13 @@ def test_temperature_model_takes_each_samples_temperature() -> None:
     # b_x(T) = 0.1 + 0.02 (T - 25): 0.1, 0.3, -0.1 added to acc_x
     np.testing.assert_allclose(out["acc_x"].to_numpy(), [1.1, 1.3, 0.9], rtol=0, atol=1e-12)
     np.testing.assert_allclose(out["acc_z"].to_numpy(), [9.8] * 3, rtol=0, atol=1e-12)
-    with pytest.raises(InputError, match=r"fitted on 10\.\.40 C; the samples reach 15\.\.45 C"):
+    # within the margin (1.5 C = 5 % of 30 C) a sample is taken at its own temperature
+    edge = samples.with_columns(pl.Series("temp_c", [41.4, 8.6, 25.0]))
+    out = apply_calibration(cal, edge, acc_raw_unit="m/s^2", gyr_raw_unit="deg/s")
+    np.testing.assert_allclose(out["acc_x"].to_numpy(), [1.428, 0.772, 1.1], rtol=0, atol=1e-12)
+    with pytest.raises(InputError, match=r"fitted on 10\.\.40 C; the samples reach 15\.\.41\.6 C"):
         apply_calibration(
-            cal, samples.with_columns(pl.Series("temp_c", [25.0, 45.0, 15.0])),
+            cal, samples.with_columns(pl.Series("temp_c", [25.0, 41.6, 15.0])),
             acc_raw_unit="m/s^2", gyr_raw_unit="deg/s",
         )  # fmt: skip
     with pytest.raises(InputError, match="every sample needs a temp_c"):
@@ -338,3 +342,57 @@ def test_stage_without_the_certified_method_fails_with_one_line(demo: Path, tmp_
     error = res.failed["calibration@sim-0001"]
     assert "no accelerometer coefficients of the certified method 'ferraris'" in error
     assert "(it has: " in error and "triad_lm" in error and "\n" not in error.strip()
+
+
+def test_pipeline_file_carries_the_thermal_model_and_apply_uses_it(tmp_path: Path) -> None:
+    """A unit calibrated at 5, 25, 45 and 8 C: its file (base: the latest session, 8 C) with the
+    temperature model calibrates the 25 C recording to gravity; without the model it does not."""
+    from dataclasses import replace
+
+    import yaml
+
+    from strapcal import api
+
+    doc = yaml.safe_load(
+        (Path(__file__).resolve().parents[1] / "benchmarks" / "fleet" / "pipeline.yaml").read_text()
+    )
+    doc["units"] = ["t-1"]
+    doc["params"]["sample_rate_hz"] = 25.0
+    doc["stages"]["simulate"]["params"]["temperatures_c"] = [5.0, 25.0, 45.0, 8.0]
+    doc["stages"]["calibration"] = {
+        "uses": "calibration.file", "foreach": "units",
+        "deps": {"sessions": "simulate.sessions", "acc_coefficients": "acc_triad.coefficients",
+                 "gyr_coefficients": "gyr_triad.coefficients", "thermal": "thermal.thermal"},
+        "outs": {"calibration": "reports/{unit}.cal.json"},
+    }  # fmt: skip
+    (tmp_path / "pipeline.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    res = api.run(project=tmp_path, executor="inline", quiet=True)
+    assert not res.failed, res.failed
+    cal = read_calibration(tmp_path / "reports" / "t-1.cal.json")
+    assert cal.temperature_model is not None and cal.acc.session.endswith("T8")
+
+    def table(stage: str, output: str) -> pl.DataFrame:
+        return pl.read_parquet(
+            api.show(project=tmp_path, instance=f"{stage}@t-1", output=output).path
+        )
+
+    s = next(
+        x for x in table("simulate", "sessions")["session"] if x.startswith("eighteen_position-T25")
+    )
+    row = table("simulate", "sessions").filter(pl.col("session") == s).row(0, named=True)
+    part = table("simulate", "samples").filter(pl.col("session") == s).sort("t")
+    seg = table("segment", "segments").filter(
+        (pl.col("session") == s) & (pl.col("kind") == "static") & pl.col("rejected").is_null()
+    )
+    rms = []
+    for c in (cal, replace(cal, temperature_model=None)):
+        out = apply_calibration(
+            c, part, acc_raw_unit=row["acc_raw_unit"], gyr_raw_unit=row["gyr_raw_unit"]
+        )
+        acc = _xyz(out, "acc")
+        n = [
+            np.linalg.norm(acc[a:b].mean(axis=0))
+            for a, b in seg.select(["i_start", "i_end"]).iter_rows()
+        ]
+        rms.append(float(np.sqrt(np.mean((np.array(n) - G0) ** 2))))
+    assert rms[0] < 0.005 and rms[1] > 5 * rms[0], rms

@@ -11,7 +11,8 @@ For each sample (Eq. 10, 14, 17, 15)::
 the gyro g-sensitivity (zero unless imported). A calibration with a temperature model
 (``temperature_model``, :mod:`strapcal.thermal` polynomials of the calibration's method) takes
 each modelled parameter at the sample's own temperature (:func:`temperature_correction`); the
-samples then need ``temp_c`` within the temperatures the model was fitted on.
+samples then need ``temp_c`` within the temperatures the model was fitted on (give or take
+:data:`MARGIN_C` / :data:`MARGIN_FRACTION`: no extrapolation).
 
 A calibration is refused (:class:`InputError`, nothing computed) for samples of another unit,
 another sensor model or other raw units than it was made for.
@@ -29,7 +30,13 @@ from strapcal.errors import InputError
 from strapcal.models import acc_forward, gyr_forward
 from strapcal.schemas import ACC, GYR
 
-__all__ = ["apply_calibration", "temperature_correction"]
+__all__ = ["MARGIN_C", "MARGIN_FRACTION", "apply_calibration", "temperature_correction"]
+
+#: How far beyond a temperature model's range samples may go: the larger of ``MARGIN_C`` and
+#: ``MARGIN_FRACTION`` of the range. The range is that of the calibration temperatures (session
+#: means), and the samples of a session at its edge scatter around it by the sensor's noise.
+MARGIN_C = 1.0
+MARGIN_FRACTION = 0.05
 
 Array = NDArray[np.float64]
 
@@ -64,10 +71,12 @@ def temperature_correction(
     lo = max(f.t_min for f in thermal.fits.values())
     hi = min(f.t_max for f in thermal.fits.values())
     t_lo, t_hi = float(np.min(temp_c)), float(np.max(temp_c))
-    if t_lo < lo - 1e-9 or t_hi > hi + 1e-9:
+    margin = max(MARGIN_C, MARGIN_FRACTION * (hi - lo))
+    if t_lo < lo - margin or t_hi > hi + margin:
         raise InputError(
             f"{what} fitted on {lo:g}..{hi:g} C; the samples reach {t_lo:g}..{t_hi:g} C "
-            "(no extrapolation): calibrate over the samples' temperatures"
+            f"(beyond {margin:g} C outside it is extrapolation): calibrate over the samples' "
+            "temperatures"
         )
     temps, inverse = np.unique(temp_c, return_inverse=True)
     out: list[tuple[NDArray[np.intp], Array, Array | None]] = []
