@@ -23,7 +23,8 @@ A YAML mapping with the keys of :meth:`SessionMeta.to_dict`::
     schema: 1                      # SESSION_SCHEMA_VERSION
     unit: imu-007                  # must equal the unit folder name
     session: ferraris-01           # must equal the session folder name
-    date: "2026-12-12"             # ISO 8601 date or datetime of the recording
+    date: "2026-12-12"             # ISO 8601 date or datetime of the recording, or "unknown"
+    date_source: recording         # optional: where the date came from (DATE_SOURCES)
     sensor_model: si               # shipped model, sensor-model file, "none", or a free label
     raw_units: {acc: m/s^2, gyr: deg/s, temp: degC}
     sample_rate_hz: 102.4          # nominal rate; the ingest checks it against the timestamps
@@ -32,6 +33,14 @@ A YAML mapping with the keys of :meth:`SessionMeta.to_dict`::
     operator: null                 # optional
     notes: null                    # optional
     content_hashes: {samples.parquet: <sha256>}   # optional: verified on ingest
+    device_id: 2424842             # optional: the sensor's id as the autopilot logs it
+    sensor_temperature_c: 40.2     # optional: mean sensor temperature of the recording, degC
+
+``date`` is the recording's own: a log's start time (``date_source: recording``), the file's
+modification date for files that carry no clock (``file_mtime``), the one given on the command
+line (``given``), or ``unknown`` (:data:`DATE_UNKNOWN`) -- never the day of the import.
+``device_id`` is what PX4 logs as ``sensor_accel.device_id`` (the id its ``TC_A0_ID`` must equal)
+or ArduPilot as ``INS_ACC_ID``; it is a non-negative integer.
 
 ``raw_units`` needs ``acc`` and ``gyr`` (``temp`` defaults to ``degC``). For a shipped sensor model the
 declared units must be the model's own; any other value must declare both.
@@ -70,6 +79,8 @@ from strapcal.sensors import ACC_UNITS, GYR_UNITS, SENSOR_MODELS, SensorModel, i
 
 __all__ = [
     "ACC_UNITS",
+    "DATE_SOURCES",
+    "DATE_UNKNOWN",
     "GYR_UNITS",
     "ID_PATTERN",
     "NO_PROTOCOL",
@@ -130,10 +141,14 @@ class SessionMeta:
     notes: str | None = None
     content_hashes: dict[str, str] = field(default_factory=dict)
     schema: int = SESSION_SCHEMA_VERSION
+    device_id: int | None = None
+    sensor_temperature_c: float | None = None
+    date_source: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The session.yaml document (keys in a fixed order)."""
-        return {
+        """The session.yaml document (keys in a fixed order; the optional ``date_source``,
+        ``device_id`` and ``sensor_temperature_c`` only when set)."""
+        doc: dict[str, Any] = {
             "schema": self.schema,
             "unit": self.unit,
             "session": self.session,
@@ -147,10 +162,20 @@ class SessionMeta:
             "notes": self.notes,
             "content_hashes": dict(sorted(self.content_hashes.items())),
         }
+        for key in ("date_source", "device_id", "sensor_temperature_c"):
+            if getattr(self, key) is not None:
+                doc[key] = getattr(self, key)
+        return doc
 
 
 SESSION_FILE = "session.yaml"
 SAMPLES_FILE = "samples.parquet"
+
+#: ``date`` of a recording whose date nothing tells (a log without GPS time, no --date).
+DATE_UNKNOWN = "unknown"
+#: ``date_source`` values: the recording's own clock, the file's modification time, the command
+#: line, or nothing.
+DATE_SOURCES = ("recording", "file_mtime", "given", "unknown")
 
 #: ``protocol`` value of a recording that follows no calibration protocol (e.g. a flight log).
 NO_PROTOCOL = "none"
@@ -163,7 +188,16 @@ TEMP_UNITS = ("degC",)
 _UNITS_BY_GROUP = {"acc": ACC_UNITS, "gyr": GYR_UNITS, "temp": TEMP_UNITS}
 
 _REQUIRED = ("unit", "session", "date", "sensor_model", "raw_units", "sample_rate_hz", "protocol")
-_OPTIONAL = ("schema", "temperature_setpoint_c", "operator", "notes", "content_hashes")
+_OPTIONAL = (
+    "schema",
+    "temperature_setpoint_c",
+    "operator",
+    "notes",
+    "content_hashes",
+    "date_source",
+    "device_id",
+    "sensor_temperature_c",
+)
 _KEYS = _REQUIRED + _OPTIONAL
 _HEX64 = re.compile(r"^[0-9a-f]{64}$")
 
@@ -357,12 +391,25 @@ def parse_session_yaml(
         date = date.isoformat()
     if not isinstance(date, str):
         raise _type_error(source, "date", "an ISO 8601 date string", date)
-    try:
-        _dt.datetime.fromisoformat(date)
-    except ValueError:
+    if date != DATE_UNKNOWN:
+        try:
+            _dt.datetime.fromisoformat(date)
+        except ValueError:
+            raise ConfigError(
+                f"{source}: field 'date' {date!r} is not an ISO 8601 date (e.g. 2026-12-12) "
+                f"or {DATE_UNKNOWN!r}"
+            ) from None
+    date_source = _opt_str(doc, "date_source", source)
+    if date_source is not None and date_source not in DATE_SOURCES:
         raise ConfigError(
-            f"{source}: field 'date' {date!r} is not an ISO 8601 date (e.g. 2026-12-12)"
-        ) from None
+            f"{source}: field 'date_source' {date_source!r} is not known"
+            f"{_suggest(date_source, DATE_SOURCES)}; use one of {', '.join(DATE_SOURCES)}"
+        )
+    device_id = doc.get("device_id")
+    if device_id is not None and (
+        isinstance(device_id, bool) or not isinstance(device_id, int) or device_id < 0
+    ):
+        raise _type_error(source, "device_id", "a non-negative integer", device_id)
     sensor_model = doc["sensor_model"]
     if not isinstance(sensor_model, str) or not sensor_model:
         raise _type_error(source, "sensor_model", "a non-empty string", sensor_model)
@@ -399,6 +446,9 @@ def parse_session_yaml(
         operator=_opt_str(doc, "operator", source),
         notes=_opt_str(doc, "notes", source),
         content_hashes={str(k): v for k, v in sorted(hashes.items())},
+        device_id=device_id,
+        sensor_temperature_c=_opt_float(doc, "sensor_temperature_c", source),
+        date_source=date_source,
     )
 
 

@@ -33,7 +33,7 @@ __all__ = [
     "empty_frame",
 ]
 
-CONTRACT_VERSION = 2  # 2: SESSIONS.sensor_model_yaml
+CONTRACT_VERSION = 3  # 2: SESSIONS.sensor_model_yaml; 3: SESSIONS.device_id, null date
 
 AXES = ("x", "y", "z")
 ACC = tuple(f"acc_{a}" for a in AXES)
@@ -57,7 +57,7 @@ SAMPLES: dict[str, pl.DataType] = {
 SESSIONS: dict[str, pl.DataType] = {
     "unit": pl.String(),
     "session": pl.String(),
-    "date": pl.String(),  # ISO 8601 date (or datetime) of the recording
+    "date": pl.String(),  # nullable: ISO 8601 date (or datetime) of the recording; null: unknown
     "sensor_model": pl.String(),  # the model's name, "none", or a free label
     "sensor_model_yaml": pl.String(),  # nullable: strapcal.sensors.dump_sensor_model document
     "acc_raw_unit": pl.String(),  # e.g. "duty_cycle", "V", "counts", "m/s^2", "g"
@@ -69,6 +69,7 @@ SESSIONS: dict[str, pl.DataType] = {
     "operator": pl.String(),  # nullable
     "notes": pl.String(),  # nullable
     "source_hash": pl.String(),  # sha256 of the raw source files of this session
+    "device_id": pl.Int64(),  # nullable: the sensor's id as the autopilot logs it (PX4, ArduPilot)
 }
 
 SEGMENT_KINDS = ("static", "rate", "rotation")

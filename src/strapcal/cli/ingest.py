@@ -18,7 +18,6 @@ from strapcal.cli._common import PROJECT_HELP, help_text
 
 __all__ = ["register"]
 
-FORMATS = ("csv", "parquet", "imucal", "imu_tk", "ulog")
 TIME_UNITS = ("s", "ms", "us", "ns", "index")
 
 _IMPORT_DOC = """Import a raw recording as datasets/UNIT/SESSION/ (samples.parquet + session.yaml).
@@ -28,11 +27,18 @@ written; the session folder appears whole or not at all.
 
 Examples:
 $ strapcal import rec.csv --format csv --unit imu-1 --session tilt-01 --protocol paper_tilt_sweep
-$ strapcal import log.ulg --format ulog --unit px4-1 --session bench
+$ strapcal import log.ulg --unit px4-1 --session bench --topic sensor_combined
+$ strapcal import 00000042.BIN --format dataflash --instance 1 --unit ap-1 --session bench
+$ strapcal import run.bag --topic /imu/data --unit cam-imu --session allan
 $ strapcal import acc.txt --format imu_tk --gyro-file gyr.txt --sensor-model my_imu.yaml --unit u1 --session s1
 
 Data in counts with no --sensor-model are recorded as "sensor_model: none": the conversion then
 comes from the data, and no rails are assumed (give --bits with --signed/--unsigned for those).
+
+The session's date is the recording's own: the log's start time (ULog and DataFlash with GPS
+time, ROS bags), the file's modification date for files without a clock (said on stderr), else
+"unknown"; --date overrides it. Logs keep the sensor's device_id (PX4 sensor_accel.device_id,
+ArduPilot INS_ACC_ID) in session.yaml, or --device-id gives it.
 """
 
 
@@ -46,11 +52,11 @@ def _project_protocols(project: Path) -> dict[str, bytes]:
 def _import(
     *,
     src: Path,
-    fmt: str,
+    fmt: str | None,
     unit: str,
     session: str,
     mapping: str | None,
-    time_unit: str,
+    time_unit: str | None,
     sample_rate: float | None,
     sensor_model: str | None,
     acc_unit: str | None,
@@ -70,6 +76,9 @@ def _import(
     bits: int | None = None,
     signed: bool | None = None,
     interpolate_gyro: bool = False,
+    topic: str | None = None,
+    temperature_topic: str | None = None,
+    device_id: str | None = None,
 ) -> tuple[Path, Any, list[str]]:
     from strapcal import ingest
     from strapcal.datasets import (
@@ -83,7 +92,7 @@ def _import(
         sha256_bytes,
         validate_id,
     )
-    from strapcal.errors import ConfigError, InputError
+    from strapcal.errors import ConfigError
     from strapcal.ingest.session import (
         PROTOCOL_FILE,
         SENSOR_MODEL_FILE,
@@ -96,15 +105,22 @@ def _import(
             validate_id(value, what=what)
         except ValueError as exc:
             raise ConfigError(f"--{what.split()[0]}: {exc}") from None
-    if fmt not in FORMATS:
+    from strapcal.ingest.recording import FORMATS, INSTANCE_FORMATS, LOG_FORMATS, guess_format
+
+    if fmt is not None and fmt not in FORMATS:
         raise ConfigError(f"--format {fmt!r} is not known; use one of {', '.join(FORMATS)}")
+    dev_id = _device_id(device_id)
+    if fmt is None:
+        fmt = guess_format(src, gyro_file=gyro_file)
     misplaced = [
         opt
         for opt, value, formats in (
             ("--mapping", mapping, ("csv", "parquet")),
             ("--gyro-file", gyro_file, ("imu_tk",)),
             ("--sections", sections, ("imucal",)),
-            ("--instance", instance, ("ulog",)),
+            ("--instance", instance, INSTANCE_FORMATS),
+            ("--topic", topic, LOG_FORMATS),
+            ("--temperature-topic", temperature_topic, ("rosbag",)),
             ("--interpolate-gyro", interpolate_gyro or None, ("imu_tk",)),
             ("--allow-extra", allow_extra or None, ("csv", "parquet")),
         )
@@ -112,7 +128,7 @@ def _import(
     ]
     if misplaced:
         raise ConfigError(f"{', '.join(misplaced)} does not apply to --format {fmt}")
-    if time_unit not in TIME_UNITS:
+    if time_unit is not None and time_unit not in TIME_UNITS:
         raise ConfigError(
             f"--time-unit: unknown time unit {time_unit!r}; use one of {', '.join(TIME_UNITS)}"
         )
@@ -126,7 +142,7 @@ def _import(
         raise ConfigError(f"--sample-rate {sample_rate!r}: give a positive rate in Hz")
     if date is not None:
         try:
-            _dt.date.fromisoformat(date)
+            _dt.datetime.fromisoformat(date)
         except ValueError:
             raise ConfigError(
                 f"--date {date!r} is not an ISO 8601 date (e.g. 2026-12-12)"
@@ -135,26 +151,27 @@ def _import(
     target = project / "datasets" / unit / session
     if target.exists() and not force:
         raise ConfigError(f"{target}: session already exists; use --force to replace it")
-    for opt, path in (("", src), ("--gyro-file ", gyro_file), ("--sections ", sections)):
-        if path is not None and path.is_dir():
-            raise InputError(f"{opt}{path}: is a directory; give the recording file inside it")
-        if path is not None and not path.is_file():
-            raise InputError(f"{opt}{path}: no such file; check the path")
     model, model_file, model_spec = _sensor_model(sensor_model)
     acc_u = acc_unit or (model.acc.raw_unit if model else None)
     gyr_u = gyr_unit or (model.gyr.raw_unit if model else None)
     if bits is None and signed is not None:
         raise ConfigError("--signed/--unsigned go with --bits (the converter width)")
-    default_u = {
-        "csv": ("m/s^2", "deg/s"),
-        "parquet": ("m/s^2", "deg/s"),
-        "imu_tk": ("counts", "counts"),
-        "imucal": (None, None),
-        "ulog": ("m/s^2", "rad/s"),
-    }[fmt]
-    opts: dict[str, Any] = {"check_rate": not no_check_rate}
-    if fmt != "ulog":
-        opts.update(
+    extra: dict[str, Any] = {}
+    if fmt in LOG_FORMATS:
+        if bits is not None:
+            raise ConfigError(
+                f"--bits does not apply to --format {fmt} (its logs are in m/s^2 and rad/s)"
+            )
+        if temperature_topic is not None:
+            extra["temperature_topic"] = temperature_topic
+    else:
+        default_u = {
+            "csv": ("m/s^2", "deg/s"),
+            "parquet": ("m/s^2", "deg/s"),
+            "imu_tk": ("counts", "counts"),
+            "imucal": (None, None),
+        }[fmt]
+        extra.update(
             ingest.model_options(
                 model,
                 raw_units={"acc": acc_u or default_u[0] or "", "gyr": gyr_u or default_u[1] or ""},
@@ -162,53 +179,26 @@ def _import(
                 signed=signed,
             )
         )
-    elif bits is not None:
-        raise ConfigError(
-            "--bits does not apply to --format ulog (PX4 logs are in m/s^2 and rad/s)"
-        )
-    if fmt in ("csv", "parquet"):
-        reader = ingest.read_csv if fmt == "csv" else ingest.read_parquet
-        result = reader(
-            src,
-            mapping=ingest.parse_mapping(mapping) if mapping else None,
-            time_unit=time_unit,
-            sample_rate_hz=sample_rate,
-            acc_unit=acc_u or "m/s^2",
-            gyr_unit=gyr_u or "deg/s",
-            allow_extra=allow_extra,
-            **opts,
-        )
-    elif fmt == "imucal":
-        if sample_rate is None:
-            raise ConfigError(
-                "--sample-rate is required for imucal files (they carry a sample index, not "
-                "time); imucal's example session is 102.4 Hz"
-            )
-        result = ingest.read_imucal(
-            src,
-            sections=sections,
-            sample_rate_hz=sample_rate,
-            acc_unit=acc_u,
-            gyr_unit=gyr_u,
-            **opts,
-        )
-    elif fmt == "imu_tk":
-        if gyro_file is None:
-            raise ConfigError("--gyro-file is required for imu_tk (one file per sensor)")
-        result = ingest.read_imu_tk(
-            src,
-            gyro_file,
-            time_unit=time_unit,
-            sample_rate_hz=sample_rate,
-            acc_unit=acc_u or "counts",
-            gyr_unit=gyr_u or "counts",
-            interpolate_gyro=interpolate_gyro,
-            **opts,
-        )
-    else:
-        result = ingest.read_ulog(
-            src, instance=instance, sample_rate_hz=sample_rate, check_rate=not no_check_rate
-        )
+        if interpolate_gyro:
+            extra["interpolate_gyro"] = True
+    from strapcal.ingest.recording import read_recording, recording_date
+
+    result = read_recording(
+        src,
+        fmt=fmt,
+        gyro_file=gyro_file,
+        sections=sections,
+        mapping=ingest.parse_mapping(mapping) if mapping else None,
+        time_unit=time_unit,
+        sample_rate_hz=sample_rate,
+        acc_unit=acc_u,
+        gyr_unit=gyr_u,
+        instance=instance,
+        topic=topic,
+        allow_extra=allow_extra,
+        check_rate=not no_check_rate,
+        extra=extra,
+    )
     # never guess a model from the units: the reader's own (SI files), the declared one, or none
     if model_spec is None:
         model_spec = result.sensor_model or NO_SENSOR_MODEL
@@ -245,10 +235,23 @@ def _import(
         files[PROTOCOL_FILE] = protocol_file
     if model_file is not None:
         files[SENSOR_MODEL_FILE] = model_file
+    if date is not None:
+        date_source = "given"
+    else:
+        date, date_source, date_note = recording_date(src, result)
+        if date_note is not None:
+            warnings.append(date_note)
+    log_id = getattr(result, "device_id", None)
+    if dev_id is not None and log_id is not None and dev_id != log_id:
+        warnings.append(f"{src}: --device-id {dev_id} replaces the log's device_id {log_id}")
+    temps = result.samples["temp_c"].drop_nulls()
     meta = SessionMeta(
         unit=unit,
         session=session,
-        date=date or _dt.datetime.now(_dt.UTC).date().isoformat(),
+        date=date,
+        date_source=date_source,
+        device_id=dev_id if dev_id is not None else log_id,
+        sensor_temperature_c=round(float(temps.mean()), 3) if temps.len() else None,  # type: ignore[arg-type]
         sensor_model=model_spec,
         raw_units=raw_units,
         sample_rate_hz=result.sample_rate_hz,
@@ -269,6 +272,28 @@ def _import(
     )
     _write_atomic(target, files, force=force)
     return target, result, warnings
+
+
+def _device_id(text: str | None) -> int | None:
+    """``--device-id``: a non-negative integer, decimal or ``0x`` hexadecimal (PX4 prints its
+    device ids both ways)."""
+    from strapcal.errors import ConfigError
+
+    if text is None:
+        return None
+    value = -1
+    for base in (10, 0):
+        try:
+            value = int(text.strip(), base)
+            break
+        except ValueError:
+            continue
+    if value < 0:
+        raise ConfigError(
+            f"--device-id {text!r} is not a non-negative integer (e.g. 2424842 or 0x25000a: the "
+            "sensor's device_id)"
+        )
+    return value
 
 
 def _sensor_model(spec: str | None) -> tuple[Any, bytes | None, str | None]:
@@ -400,12 +425,17 @@ def register(app: typer.Typer) -> None:
     @app.command("import", help=help_text(_IMPORT_DOC))
     def import_cmd(
         src: Annotated[Path, typer.Argument(help="The raw file (accelerometer file for imu_tk).")],
-        fmt: Annotated[
-            str,
-            typer.Option("--format", help="Input format: csv, parquet, imucal, imu_tk or ulog."),
-        ],
         unit: Annotated[str, typer.Option("--unit", help="Unit id (folder name).")],
         session: Annotated[str, typer.Option("--session", help="Session id (folder name).")],
+        fmt: Annotated[
+            str | None,
+            typer.Option(
+                "--format",
+                help="Input format: csv, parquet, imucal, imu_tk, ulog, dataflash (ArduPilot "
+                ".bin) or rosbag (ROS 1 .bag, ROS 2 .db3/.mcap or bag folder); default: from "
+                "the suffix.",
+            ),
+        ] = None,
         mapping: Annotated[
             str | None,
             typer.Option(
@@ -413,8 +443,11 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         time_unit: Annotated[
-            str, typer.Option(help="Unit of the time column: s, ms, us, ns, or index (row number).")
-        ] = "s",
+            str | None,
+            typer.Option(
+                help="Unit of the time column: s, ms, us, ns, or index (row number); default s."
+            ),
+        ] = None,
         sample_rate: Annotated[
             float | None, typer.Option(help="Declared sample rate, Hz (checked against t).")
         ] = None,
@@ -440,7 +473,11 @@ def register(app: typer.Typer) -> None:
         ] = None,
         notes: Annotated[str | None, typer.Option(help="Free notes kept in session.yaml.")] = None,
         date: Annotated[
-            str | None, typer.Option(help="ISO date of the recording (default today).")
+            str | None,
+            typer.Option(
+                help="ISO date of the recording (default: the log's start time, a plain file's "
+                "modification date, else unknown)."
+            ),
         ] = None,
         temperature_setpoint: Annotated[
             float | None, typer.Option(help="Chamber set-point of the session, degC.")
@@ -452,7 +489,29 @@ def register(app: typer.Typer) -> None:
             Path | None, typer.Option(help="imucal only: the section list JSON.")
         ] = None,
         instance: Annotated[
-            int | None, typer.Option(help="ulog only: which sensor instance to read.")
+            int | None,
+            typer.Option(help="ulog and dataflash: which sensor (IMU) instance to read."),
+        ] = None,
+        topic: Annotated[
+            str | None,
+            typer.Option(
+                help="Logs: the topic to read: ulog sensor_combined or sensor_accel (default: "
+                "the one with more samples), dataflash IMU or IMT, rosbag the sensor_msgs/Imu "
+                "topic (needed when the bag has several)."
+            ),
+        ] = None,
+        temperature_topic: Annotated[
+            str | None,
+            typer.Option(
+                help="rosbag: the sensor_msgs/Temperature topic (default: the only one, if any)."
+            ),
+        ] = None,
+        device_id: Annotated[
+            str | None,
+            typer.Option(
+                metavar="N",
+                help="The sensor's device id (an integer; default: the one the log records).",
+            ),
         ] = None,
         allow_extra: Annotated[
             bool, typer.Option("--allow-extra", help="Ignore unmapped columns (csv/parquet).")
@@ -512,6 +571,9 @@ def register(app: typer.Typer) -> None:
                 bits=bits,
                 signed=signed,
                 interpolate_gyro=interpolate_gyro,
+                topic=topic,
+                temperature_topic=temperature_topic,
+                device_id=device_id,
             )
         except StrapcalError as exc:
             fail(str(exc))
@@ -549,6 +611,6 @@ def register(app: typer.Typer) -> None:
         for u in units:
             for s in u["sessions"]:
                 print(
-                    f"{u['unit']:<16} {s['session']:<20} {s['protocol']:<18} {s['date'][:12]:<12} "
+                    f"{u['unit']:<16} {s['session']:<20} {s['protocol']:<18} {s['date'][:10]:<12} "
                     f"{s['samples']:>9} {s['duration_s']:>9.1f}s"
                 )

@@ -13,6 +13,7 @@ from typing import Any
 import polars as pl
 
 from strapcal.datasets import (
+    DATE_UNKNOWN,
     NO_PROTOCOL,
     SAMPLES_FILE,
     SESSION_FILE,
@@ -172,7 +173,8 @@ def session_row(
     ``sensor_model`` is the session's resolved model; when not given it is resolved from
     ``meta.sensor_model`` and the session's own ``files``
     (:func:`resolve_session_sensor_model`). The row's ``sensor_model`` is the model's name
-    (``meta.sensor_model`` when there is no model) and ``sensor_model_yaml`` its document.
+    (``meta.sensor_model`` when there is no model) and ``sensor_model_yaml`` its document;
+    ``date`` is null for an unknown date (so a date filter or sort never takes it for a day).
     """
     if sensor_model is None:
         sensor_model = resolve_session_sensor_model(
@@ -181,7 +183,7 @@ def session_row(
     return {
         "unit": meta.unit,
         "session": meta.session,
-        "date": meta.date,
+        "date": None if meta.date == DATE_UNKNOWN else meta.date,
         "sensor_model": sensor_model.name if sensor_model is not None else meta.sensor_model,
         "sensor_model_yaml": dump_sensor_model(sensor_model) if sensor_model is not None else None,
         "acc_raw_unit": meta.raw_units["acc"],
@@ -193,6 +195,7 @@ def session_row(
         "operator": meta.operator,
         "notes": meta.notes,
         "source_hash": source_hash(files),
+        "device_id": meta.device_id,
     }
 
 
