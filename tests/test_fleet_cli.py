@@ -224,8 +224,9 @@ def _bias(model: dict[tuple[str, str], dict[str, Any]], sensor: str, axis: str, 
 def test_export_thermal_px4_is_minus_the_bias_model(project: Path, tmp_path: Path) -> None:
     out = tmp_path / "cli-0001.params"
     res = _cli(
-        "export-thermal", "cli-0001", "--format", "px4", "-o", str(out), "--project", str(project)
-    )
+        "export-thermal", "cli-0001", "--format", "px4", "--device-id", "2490378",
+        "-o", str(out), "--project", str(project),
+    )  # fmt: skip
     assert res.exit_code == 0, res.output
     params: dict[str, float] = {}
     for line in out.read_text().splitlines():
@@ -235,6 +236,7 @@ def test_export_thermal_px4_is_minus_the_bias_model(project: Path, tmp_path: Pat
         params[name] = float(value)
     model = _model_rows(project, "cli-0001")
     assert params["TC_A_ENABLE"] == 1 and params["TC_G_ENABLE"] == 1
+    assert params["TC_A0_ID"] == 2490378 and params["TC_G0_ID"] == 2490378
     for letter, sensor in (("A", "acc"), ("G", "gyr")):
         assert params[f"TC_{letter}0_TREF"] == pytest.approx(25.0)
         assert params[f"TC_{letter}0_TMIN"] == pytest.approx(5.0, abs=0.1)
@@ -250,7 +252,7 @@ def test_export_thermal_ardupilot_is_the_bias_change_from_35_c(project: Path) ->
     res = _cli("export-thermal", "cli-0002", "--format", "ardupilot", "--project", str(project))
     assert res.exit_code == 0, res.output
     params = dict(
-        line.split("=", 1) for line in res.stdout.splitlines() if line and not line.startswith("#")
+        line.split(",", 1) for line in res.stdout.splitlines() if line and not line.startswith("#")
     )
     model = _model_rows(project, "cli-0002")
     assert params["INS_TCAL1_ENABLE"] == "1"
