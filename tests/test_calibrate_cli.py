@@ -371,3 +371,16 @@ def test_help_summaries_keep_their_units():
     assert res.exit_code == 0, res.output
     line = next(ln for ln in res.stdout.splitlines() if " apply " in ln)
     assert "calibrated acc in m/s^2 and gyr in deg/s" in line, line
+
+
+def test_real_px4_log_reads_with_its_own_units(tmp_path):
+    """A PX4 flight log is read through the import reader with the units it declares (m/s^2,
+    rad/s); being a flight, not a calibration, it fails the fit with a one-line reason."""
+    log = FERRARIS.parent / "px4_ulog" / "sample_log_small.ulg"
+    if not log.exists():
+        pytest.skip("../shared/data/px4_ulog is only present beside a development checkout")
+    res = _run(log, "--protocol", "handheld", "--json")
+    assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1, res.output
+    assert "static poses, need at least 9" in res.stderr, res.stderr
+    res = _run(log, "--protocol", "handheld", "--topic", "nosuch")
+    assert res.exit_code != 0 and "sensor_combined" in res.stderr, res.stderr

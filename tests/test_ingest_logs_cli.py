@@ -195,8 +195,12 @@ def test_calibrate_reads_a_bag_as_the_same_recording_in_csv(tmp_path: Path) -> N
     for k in acc_keys:
         # stamps rounded to the nanosecond, so segment edges may move by a sample at most
         assert got[k] == pytest.approx(want[k], rel=1e-6, abs=1e-9), k
-    # a log's units are its own: a unit the log does not hold is refused, in one line
-    code, _, err = _invoke("calibrate", bag, "--protocol", "eighteen_position")
+    # a log's units are its own: with none declared they are taken from it, and a declared
+    # unit the log does not hold is refused, in one line
+    assert calibrate(bag) == got
+    code, _, err = _invoke(
+        "calibrate", bag, "--protocol", "eighteen_position", "--raw-units", "acc=m/s^2,gyr=deg/s"
+    )
     assert code != 0 and "holds gyr in rad/s, not deg/s" in err
     assert len(err.strip().splitlines()) == 1
 

@@ -176,13 +176,16 @@ def calibrate_file(
     bits: int | None = None,
     signed: bool | None = None,
     nonlinearity: str = "auto",
+    topic: str | None = None,
+    instance: int | None = None,
 ) -> FileCalibration:
     """Calibrate one recording (see the module docstring).
 
     Parameters
     ----------
-    file, fmt, gyro_file, sections, time_unit
-        The recording and how to read it (:func:`strapcal.ingest.recording.read_recording`).
+    file, fmt, gyro_file, sections, time_unit, topic, instance
+        The recording and how to read it (:func:`strapcal.ingest.recording.read_recording`); a
+        log (ULog, DataFlash, ROS bag) gives its own raw units.
     rate_file, rate_protocol
         A separate rate-table recording for the gyro triad, and its protocol.
     sensor_model
@@ -216,28 +219,37 @@ def calibrate_file(
         raise ConfigError(f"--sample-rate must be a positive number of Hz, got {sample_rate_hz}")
     if sensor_model is not None and raw_units is not None:
         raise ConfigError("give either --sensor-model or --raw-units, not both")
+    from strapcal.ingest.readers import model_options
+    from strapcal.ingest.recording import LOG_FORMATS
+
+    # a log (ULog, DataFlash, ROS bag) says its own units; a table's are declared or SI
+    is_log = (fmt or _format_or_none(file, gyro_file)) in LOG_FORMATS
+    declared = sensor_model is not None or raw_units is not None
     if sensor_model is not None:
         units = {"acc": sensor_model.acc.raw_unit, "gyr": sensor_model.gyr.raw_unit}
     else:
         units = dict(raw_units or {"acc": "m/s^2", "gyr": "deg/s"})
     proto = protocol_of(protocol)
-
-    from strapcal.ingest.readers import model_options
-
     extra = model_options(sensor_model, raw_units=units, bits=bits, signed=signed)
 
     def read(path: Path, second: Path | None) -> tuple[pl.DataFrame, float]:
+        own = path == file
+        log = is_log if own else _format_or_none(path, None) in LOG_FORMATS
         got = read_recording(
             path,
-            fmt=fmt if path == file else None,
+            fmt=fmt if own else None,
             gyro_file=second,
-            sections=sections if path == file else None,
+            sections=sections if own else None,
             time_unit=time_unit,
             sample_rate_hz=sample_rate_hz,
-            acc_unit=units["acc"],
-            gyr_unit=units["gyr"],
-            extra=extra,
+            acc_unit=None if log and not declared else units["acc"],
+            gyr_unit=None if log and not declared else units["gyr"],
+            topic=topic if own else None,
+            instance=instance if own else None,
+            extra=None if log else extra,
         )
+        if log and not declared:
+            units.update({k: got.raw_units[k] for k in ("acc", "gyr")})
         return got.samples, float(got.sample_rate_hz)
 
     samples, rate = read(file, gyro_file)
@@ -282,6 +294,15 @@ def calibrate_file(
         raise FitError(f"{file}: gyro not calibrated: {cal.gyro_reason} (--require gyr)")
     all_seg = seg if rate_seg is None else pl.concat([seg, rate_seg], how="vertical_relaxed")
     return FileCalibration(calibration=cal, segments=all_seg, sample_rate_hz=rate, protocol=proto)
+
+
+def _format_or_none(file: Path, gyro_file: Path | None) -> str | None:
+    from strapcal.ingest.recording import guess_format
+
+    try:
+        return guess_format(file, gyro_file=gyro_file)
+    except ConfigError:
+        return None
 
 
 def _explain(exc: FitError, seg: pl.DataFrame, file: Path) -> str:

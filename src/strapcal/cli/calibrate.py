@@ -180,7 +180,8 @@ def register(app: typer.Typer) -> None:
             Path,
             typer.Argument(
                 help="The recording: CSV or Parquet (columns t, acc_x..z, gyr_x..z, temp_c found "
-                "by name), an imucal file, the accelerometer file of an imu_tk pair, or a PX4 .ulg."
+                "by name), an imucal file, the accelerometer file of an imu_tk pair, a PX4 .ulg, "
+                "an ArduPilot DataFlash .bin or a ROS bag (.bag, .db3, .mcap)."
             ),
         ],
         protocol: Annotated[
@@ -193,7 +194,9 @@ def register(app: typer.Typer) -> None:
         fmt: Annotated[
             str | None,
             typer.Option(
-                "--format", help="csv, parquet, imucal, imu_tk or ulog (default: from the suffix)."
+                "--format",
+                help="csv, parquet, imucal, imu_tk, ulog, dataflash or rosbag (default: from the "
+                "suffix).",
             ),
         ] = None,
         gyro_file: Annotated[
@@ -205,6 +208,16 @@ def register(app: typer.Typer) -> None:
         sections: Annotated[
             Path | None,
             typer.Option("--sections", help="imucal section list (JSON) of an imucal file."),
+        ] = None,
+        topic: Annotated[
+            str | None,
+            typer.Option(
+                "--topic", help="Log topic or message to read (ULog, DataFlash, ROS bag)."
+            ),
+        ] = None,
+        instance: Annotated[
+            int | None,
+            typer.Option("--instance", help="Sensor instance of a ULog or DataFlash log."),
         ] = None,
         rate_file: Annotated[
             Path | None,
@@ -346,6 +359,8 @@ def register(app: typer.Typer) -> None:
                 bits=bits,
                 signed=signed,
                 nonlinearity=nonlinearity,
+                topic=topic,
+                instance=instance,
             )
             if output is not None:
                 inputs = [file, gyro_file, sections, rate_file]
