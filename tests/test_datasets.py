@@ -123,16 +123,37 @@ def test_scan_datasets(tmp_path: Path) -> None:
     for unit, session in (("b", "s1"), ("a", "s2"), ("a", "s1")):
         (root / unit / session).mkdir(parents=True)
         (root / unit / session / "session.yaml").write_text("x")
-    (root / "a" / "no-yaml").mkdir()
     (root / "a" / ".s3.tmp-1").mkdir()
     (root / "a" / ".s3.tmp-1" / "session.yaml").write_text("x")
     found = [(u, s, p.relative_to(root).as_posix()) for u, s, p in scan_datasets(root)]
     assert found == [("a", "s1", "a/s1"), ("a", "s2", "a/s2"), ("b", "s1", "b/s1")]
     assert scan_datasets(tmp_path / "missing") == []
+    # a session folder without session.yaml is named, not skipped
+    (root / "a" / "no-yaml").mkdir()
+    with pytest.raises(ConfigError, match=r"a/no-yaml: session folder without session\.yaml"):
+        scan_datasets(root)
+    (root / "a" / "no-yaml").rmdir()
     (root / "bad name" / "s").mkdir(parents=True)
     (root / "bad name" / "s" / "session.yaml").write_text("x")
     with pytest.raises(ConfigError, match="invalid unit id 'bad name'"):
         scan_datasets(root)
+
+
+def test_scan_datasets_refuses_links_leading_outside_the_project(tmp_path: Path) -> None:
+    outside = tmp_path / "elsewhere" / "s1"
+    outside.mkdir(parents=True)
+    (outside / "session.yaml").write_text("x")
+    root = tmp_path / "proj" / "datasets"
+    (root / "u1").mkdir(parents=True)
+    (root / "u1" / "s1").symlink_to(outside, target_is_directory=True)
+    with pytest.raises(ConfigError, match=r"u1/s1: symlink to .*elsewhere/s1, outside the project"):
+        scan_datasets(root)
+    (root / "u1" / "s1").unlink()
+    inside = tmp_path / "proj" / "store" / "s1"
+    inside.mkdir(parents=True)
+    (inside / "session.yaml").write_text("x")
+    (root / "u1" / "s1").symlink_to(inside, target_is_directory=True)
+    assert [(u, s) for u, s, _ in scan_datasets(root)] == [("u1", "s1")]
 
 
 def test_hash_helpers(tmp_path: Path) -> None:

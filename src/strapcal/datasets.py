@@ -90,8 +90,10 @@ __all__ = [
     "SAMPLES_FILE",
     "SessionMeta",
     "TEMP_UNITS",
+    "check_dataset_link",
     "check_model_path",
     "check_raw_units",
+    "missing_session_file",
     "dump_session_yaml",
     "parse_session_yaml",
     "scan_datasets",
@@ -457,42 +459,82 @@ def dump_session_yaml(meta: SessionMeta) -> str:
     return yaml.safe_dump(meta.to_dict(), sort_keys=False, default_flow_style=False)
 
 
-def scan_datasets(root: str | Path) -> list[tuple[str, str, Path]]:
+def check_dataset_link(path: str | Path, *, project: str | Path) -> None:
+    """Refuse a folder under ``datasets/`` that is a symlink leading outside ``project``.
+
+    The cache tracks a project's inputs by their path inside the project; data reached through a
+    link to elsewhere could change or vanish with nothing in the project saying so.
+
+    Raises
+    ------
+    ConfigError
+        Naming the link, where it leads and what to do.
+    """
+    path = Path(path)
+    if not path.is_symlink():
+        return
+    target = path.resolve()
+    home = Path(project).resolve()
+    if not target.is_relative_to(home):
+        raise ConfigError(
+            f"{path}: symlink to {target}, outside the project {home}; move or copy the data "
+            "into the project (or link to a folder inside it)"
+        )
+
+
+def missing_session_file(session_dir: str | Path) -> ConfigError:
+    """The error for a session folder that holds no session.yaml."""
+    return ConfigError(
+        f"{session_dir}: session folder without {SESSION_FILE}; import the recording with "
+        "`strapcal import`, or rename the folder to start with '.' to keep it out of the project"
+    )
+
+
+def scan_datasets(
+    root: str | Path, *, project: str | Path | None = None
+) -> list[tuple[str, str, Path]]:
     """The sessions under a ``datasets/`` folder, sorted by unit then session.
 
     Parameters
     ----------
     root
         The ``datasets/`` folder of a project (a missing folder has no sessions).
+    project
+        The project folder (default: the parent of ``root``); unit and session folders must
+        not be symlinks leading outside it.
 
     Returns
     -------
     list of (unit, session, path)
-        One entry per ``<unit>/<session>/`` folder holding a session.yaml. Folders whose names
-        start with ``.`` are skipped.
+        One entry per ``<unit>/<session>/`` folder. Folders whose names start with ``.`` are
+        skipped.
 
     Raises
     ------
     ConfigError
-        A unit or session folder name is not a valid id.
+        A unit or session folder name is not a valid id, a session folder holds no
+        session.yaml, or a folder is a symlink leading outside the project.
     """
     root = Path(root)
+    home = Path(project) if project is not None else root.parent
     out: list[tuple[str, str, Path]] = []
     if not root.is_dir():
         return out
     for unit_dir in sorted(root.iterdir()):
         if unit_dir.name.startswith(".") or not unit_dir.is_dir():
             continue
+        check_dataset_link(unit_dir, project=home)
         for session_dir in sorted(unit_dir.iterdir()):
             if session_dir.name.startswith(".") or not session_dir.is_dir():
                 continue
-            if not (session_dir / SESSION_FILE).is_file():
-                continue
+            check_dataset_link(session_dir, project=home)
             for name, what in ((unit_dir.name, "unit id"), (session_dir.name, "session id")):
                 try:
                     validate_id(name, what=what)
                 except ValueError as exc:
                     raise ConfigError(f"{session_dir}: {exc}; rename the folder") from None
+            if not (session_dir / SESSION_FILE).is_file():
+                raise missing_session_file(session_dir)
             out.append((unit_dir.name, session_dir.name, session_dir))
     return out
 

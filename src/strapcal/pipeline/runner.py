@@ -88,6 +88,11 @@ class Instance:
     downstream: list[str] = field(default_factory=list)
 
 
+#: Source stages that read ``datasets/<unit>/<session>/`` as recording sessions (the layout of
+#: :mod:`strapcal.datasets`): for them a session folder without session.yaml is an error. Other
+#: source stages (plugins) read the unit folder as they please.
+SESSION_SOURCE_STAGES = frozenset({"ingest.datasets"})
+
 #: Input role through which the engine tells a stage which upstream instances failed.
 FAILURES_ROLE = "failures"
 
@@ -302,11 +307,22 @@ class _Resolver:
             self._protocols = found
         return self._protocols
 
-    def sources(self, unit: str) -> dict[str, tuple[str, str]]:
-        """Every (non-hidden) file under datasets/<unit>/ plus the project's protocols."""
+    def sources(self, unit: str, *, sessions: bool = False) -> dict[str, tuple[str, str]]:
+        """Every (non-hidden) file under datasets/<unit>/ plus the project's protocols.
+
+        A folder that is a symlink leading outside the project is an error naming the path;
+        with ``sessions`` (a stage that reads the datasets layout, see
+        :data:`SESSION_SOURCE_STAGES`) so is a session folder (``datasets/<unit>/<session>/``)
+        without session.yaml: a skipped folder would silently drop a recording.
+        """
+        from strapcal.datasets import SESSION_FILE, check_dataset_link, missing_session_file
+
         found: dict[str, tuple[str, str]] = {}
         prefix = f"datasets/{unit}/"
-        stack = [(os.path.join(self.root_s, "datasets", unit), "")]
+        top = os.path.join(self.root_s, "datasets", unit)
+        check_dataset_link(top, project=self.root_s)
+        seen = {os.path.realpath(top)}
+        stack = [(top, "")]
         while stack:
             d, sub = stack.pop()
             try:
@@ -317,7 +333,19 @@ class _Resolver:
                 if e.name.startswith("."):
                     continue
                 name = sub + e.name
-                if e.is_dir(follow_symlinks=False):
+                if e.is_dir():
+                    if e.is_symlink():
+                        check_dataset_link(e.path, project=self.root_s)
+                        real = os.path.realpath(e.path)
+                        if real in seen:
+                            continue  # a link back to a folder already read
+                        seen.add(real)
+                    if (
+                        sessions
+                        and not sub
+                        and not os.path.isfile(os.path.join(e.path, SESSION_FILE))
+                    ):
+                        raise missing_session_file(f"{prefix}{e.name}")
                     stack.append((e.path, name + "/"))
                 elif e.is_file():
                     rel = prefix + name
@@ -352,7 +380,11 @@ class _Resolver:
             ref = self.failures_object(failures)
             task_inputs[FAILURES_ROLE] = (False, [(ref.path, ref.hash)])
             in_hashes[FAILURES_ROLE] = ref.hash
-        sources = self.sources(inst.unit) if decl.spec.sources and inst.unit is not None else {}
+        sources = (
+            self.sources(inst.unit, sessions=decl.spec.name in SESSION_SOURCE_STAGES)
+            if decl.spec.sources and inst.unit is not None
+            else {}
+        )
         comps = key_components(
             spec=decl.spec,
             params=self.params(decl),
@@ -483,6 +515,9 @@ class RunReport:
     cached: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     skipped: list[str] = field(default_factory=list)
+    #: unit -> why its certificate has no coefficients of the certified method (see
+    #: :func:`strapcal.report.unit.certified_gaps`); the run then did not calibrate the unit
+    incomplete: dict[str, str] = field(default_factory=dict)
     would_run: dict[str, str] = field(default_factory=dict)
     published: list[str] = field(default_factory=list)
     lock_written: bool = False
@@ -509,6 +544,7 @@ class RunReport:
             "cached": sorted(self.cached),
             "failed": dict(sorted(self.failed.items())),
             "skipped": sorted(self.skipped),
+            "incomplete": dict(sorted(self.incomplete.items())),
             "would_run": dict(sorted(self.would_run.items())),
             "published": sorted(self.published),
             "lock_written": self.lock_written,
@@ -893,6 +929,7 @@ def run_pipeline(
                         )
                     except (OSError, ConfigError) as exc:
                         report.failed.setdefault(iid, f"publish failed: {exc}")
+            report.incomplete = _certificate_gaps(root, instances, outputs)
             lock_doc = _lock_doc(lambda: read_lock(root), instances, new_entries, dropped)
             report.lock_written = _write_lock(root, resolver.stat, lock_doc)
             resolver.records.save(e["key"] for e in lock_doc["instances"].values())
@@ -904,6 +941,33 @@ def run_pipeline(
         marker.unlink(missing_ok=True)  # reached only when the run was not interrupted
     report.wall_seconds = time.perf_counter() - t_start
     return report
+
+
+def _certificate_gaps(
+    root: Path, instances: Mapping[str, Instance], outputs: Mapping[str, Mapping[str, ObjectRef]]
+) -> dict[str, str]:
+    """Unit -> why it has no coefficients of its certified method, from the certificates
+    (the per-unit HTML outputs carrying a verdict) this run wrote or reused."""
+    from strapcal.report.unit import read_verdict
+
+    gaps: dict[str, str] = {}
+    for iid, refs in outputs.items():
+        inst = instances[iid]
+        if inst.unit is None:
+            continue
+        for ref in refs.values():
+            if not ref.path.endswith(".html"):
+                continue
+            try:
+                verdict = read_verdict((root / ref.path).read_bytes())
+            except OSError:
+                continue
+            if verdict and verdict.get("gaps"):
+                method = verdict.get("method", "")
+                gaps[inst.unit] = f"no {method} coefficients: " + "; ".join(
+                    str(g) for g in verdict["gaps"]
+                )
+    return dict(sorted(gaps.items()))
 
 
 #: Marker file of a run in progress (under ``.strapcal/``).
