@@ -61,23 +61,47 @@ def _as_pipeline(project: Pipeline | str | os.PathLike[str] | None) -> Pipeline:
     return load_pipeline(Path(project) if project is not None else Path.cwd())
 
 
-def init_project(*, path: str | os.PathLike[str], example: bool = False) -> Path:
-    """Create a project scaffold in ``path`` (a copy of ``strapcal/templates/project/``).
+def init_project(
+    *,
+    path: str | os.PathLike[str],
+    example: bool = False,
+    protocols: tuple[str, ...] | list[str] = (),
+) -> Path:
+    """Create a project in ``path``: ``strapcal/templates/project/`` and a pipeline that fits
+    the data.
 
-    The scaffold's pipeline reads recordings from ``datasets/``. With ``example=True`` its
-    pipeline is the self-contained example instead (``templates/example/pipeline.yaml``, the
-    same as this repository's own): a simulated unit that runs with no data.
+    The pipeline's stages calibrate the sessions already under ``path/datasets/`` (by their
+    protocols and temperatures: Ferraris, hand-held, 18-position, rate table, tilt sweep,
+    thermal; see :mod:`strapcal.pipeline.scaffold`) and those of the ``protocols`` named, and
+    its certificate certifies the method they compute. With neither, the scaffold's generic
+    pipeline is written (every fit of the reference paper's procedure). With ``example=True``
+    the pipeline is the self-contained example instead (``templates/example/pipeline.yaml``,
+    the same as this repository's own): a simulated unit that runs with no data.
+
+    Scaffold files that already exist (README files, .gitignore) are kept as they are.
 
     Raises
     ------
     ConfigError
-        If ``path`` already holds a pipeline.yaml, or is a non-directory.
+        If ``path`` already holds a pipeline.yaml or is a non-directory, if a folder under
+        ``datasets/`` is no session (no session.yaml) or a symlink leading outside the project,
+        if a protocol is unknown, or if ``example`` is combined with data or ``protocols``.
     """
+    from strapcal.pipeline.scaffold import pipeline_yaml, protocol_sessions, survey
+
     dest = Path(path)
     if dest.exists() and not dest.is_dir():
         raise ConfigError(f"{dest} exists and is not a directory")
     if (dest / PIPELINE_FILE).exists():
         raise ConfigError(f"{dest / PIPELINE_FILE} already exists: refusing to overwrite a project")
+    found = survey(dest) if dest.is_dir() else []
+    found += protocol_sessions(tuple(protocols), project=dest)
+    if example and found:
+        what = "--protocol" if protocols else f"the sessions in {dest / 'datasets'}"
+        raise ConfigError(
+            f"--example writes the simulated example project, which does not use {what}; "
+            "drop --example (or init another folder)"
+        )
     template = resources.files("strapcal") / "templates" / "project"
     files: list[tuple[str, bytes]] = []
 
@@ -92,14 +116,19 @@ def init_project(*, path: str | os.PathLike[str], example: bool = False) -> Path
                 files.append((crel, child.read_bytes()))
 
     walk(template, "")
+    pipeline: bytes | None = None
     if example:
-        demo = (resources.files("strapcal") / "templates" / "example" / PIPELINE_FILE).read_bytes()
-        files = [(rel, demo if rel == PIPELINE_FILE else data) for rel, data in files]
-    for rel, _ in files:
-        if (dest / rel).exists():
-            raise ConfigError(f"{dest / rel} already exists: init needs an empty directory")
+        pipeline = (
+            resources.files("strapcal") / "templates" / "example" / PIPELINE_FILE
+        ).read_bytes()
+    elif any(s.fit is not None for s in found):
+        pipeline = pipeline_yaml(found, project=dest.resolve().name).encode()
+    if pipeline is not None:
+        files = [(rel, pipeline if rel == PIPELINE_FILE else data) for rel, data in files]
     for rel, data in files:
         target = dest / rel
+        if rel != PIPELINE_FILE and target.exists():
+            continue  # a README or .gitignore the folder already has
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(data)
     return dest

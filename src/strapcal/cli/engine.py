@@ -80,15 +80,29 @@ def init_cmd(
     example: bool = typer.Option(
         False, "--example", help="Scaffold the self-contained example (a simulated unit) instead."
     ),
+    protocol: list[str] = typer.Option(
+        None,
+        "--protocol",
+        "-p",
+        metavar="NAME",
+        help="Write the stages that calibrate this protocol (repeat for several), for data "
+        "still to come.",
+    ),
 ) -> None:
     """Create a new project (pipeline.yaml, datasets/, stages/, reports/).
 
+    The pipeline fits the data: its stages calibrate the sessions already in DIRECTORY/datasets/
+    (import or simulate them first) and those of each --protocol, and its certificate certifies
+    what they compute. With neither, it holds every fit of the reference paper's procedure.
+
     Examples:
-    $ strapcal init myproject
+    $ strapcal import rec.csv --format csv --unit imu-1 --session fer-01 --protocol ferraris -C proj
+    $ strapcal init proj && strapcal run -C proj
+    $ strapcal init --protocol handheld myproject
     $ strapcal init --example demo && strapcal run -C demo
     """
     try:
-        dest = _api().init_project(path=directory, example=example)
+        dest = _api().init_project(path=directory, example=example, protocols=tuple(protocol or ()))
     except _errors() as exc:
         fail(str(exc))
     except OSError as exc:
@@ -123,6 +137,10 @@ def run_cmd(
     Progress goes to stderr. Ctrl-C stops the run: finished stages stay cached and
     pipeline.lock is left as it was; the next run completes the rest.
 
+    Exits 1 when a stage failed, or when a unit's certificate has no coefficients of its
+    certified method (one line per unit says why); with --keep-going every certificate is
+    still written.
+
     Examples:
     $ strapcal run
     $ strapcal run acc_triad@sim-0001 --force
@@ -156,13 +174,20 @@ def run_cmd(
         return
     for iid, err in sorted(report.failed.items()):
         print(f"failed {iid}: {err}", file=sys.stderr)
+    for unit, why in sorted(report.incomplete.items()):
+        print(f"not calibrated {unit}: {why}", file=sys.stderr)
     if not quiet:
+        tail = (
+            f", {len(report.incomplete)} units without certified coefficients"
+            if report.incomplete
+            else ""
+        )
         print(
             f"{len(report.executed)} ran, {len(report.cached)} cached, {len(report.failed)} failed, "
-            f"{len(report.skipped)} skipped ({report.wall_seconds:.2f} s)",
+            f"{len(report.skipped)} skipped{tail} ({report.wall_seconds:.2f} s)",
             file=sys.stderr,
         )
-    if report.failed:
+    if report.failed or report.incomplete:
         raise typer.Exit(1)
 
 

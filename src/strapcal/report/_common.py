@@ -16,6 +16,9 @@ from strapcal.schemas import COEFFICIENTS, SAMPLES, SEGMENTS, SESSIONS, Contract
 __all__ = [
     "COEFFICIENT_ROLES",
     "FAILURES",
+    "FITS",
+    "PROTOCOL_FITS",
+    "Fit",
     "POINTS",
     "REGISTRY",
     "RESIDUALS",
@@ -24,6 +27,7 @@ __all__ = [
     "THERMAL_STATUS",
     "InputState",
     "cell",
+    "fit_of_protocol",
     "fmt",
     "fmt_se",
     "prepare_inputs",
@@ -44,6 +48,63 @@ COEFFICIENT_ROLES = (
     "handheld_coefficients",
     "truth",
 )
+
+
+@dataclass(frozen=True)
+class Fit:
+    """The fit that calibrates the sessions of one kind of protocol, as a pipeline states it.
+
+    ``uses`` is the stage, ``method`` the coefficient method it writes (for ``thermal.fit``: the
+    method of its temperature model rows), ``role`` the certificate's input role its output
+    binds to, and ``label`` how a person names the recording (``"no Ferraris stage ..."``).
+    """
+
+    kind: str
+    label: str
+    uses: str
+    method: str
+    role: str
+    sensor: str
+
+
+#: Every fit a generated pipeline can contain, by kind.
+FITS: dict[str, Fit] = {
+    f.kind: f
+    for f in (
+        Fit("ferraris", "Ferraris", "fit.ferraris", "ferraris", "ferraris_coefficients", "both"),
+        Fit("handheld", "hand-held", "fit.handheld", "handheld", "handheld_coefficients", "both"),
+        Fit("acc_triad", "18-position", "fit.acc_triad", "triad_lm", "acc_coefficients", "acc"),
+        Fit("gyr_triad", "rate-table", "fit.gyr_triad", "triad_lm", "gyr_coefficients", "gyr"),
+        Fit("axis_acc", "tilt-sweep", "fit.axis", "axis_linear", "axis_coefficients", "acc"),
+        Fit("axis_gyr", "per-axis rate", "fit.axis", "axis_linear", "axis_coefficients", "gyr"),
+        Fit("thermal", "thermal", "thermal.fit", "ramp", "thermal", "both"),
+    )
+}
+
+#: The fit kind of each shipped protocol (a project protocol with the Ferraris labels or free
+#: rotations is classified by its steps, see :func:`fit_of_protocol`).
+PROTOCOL_FITS: dict[str, str] = {
+    "ferraris": "ferraris",
+    "handheld": "handheld",
+    "eighteen_position": "acc_triad",
+    "eighteen_rate": "gyr_triad",
+    "paper_tilt_sweep": "axis_acc",
+    "paper_rate_table": "axis_gyr",
+    "thermal_plateaus": "thermal",
+    "thermal_ramp": "thermal",
+}
+
+
+def fit_of_protocol(name: str, rotation_method: str | None = None) -> Fit | None:
+    """The fit of a session recorded with protocol ``name`` (``None``: no fit calibrates it).
+
+    ``rotation_method`` is :func:`strapcal.calibration.core.rotation_method` of the protocol
+    document, where the caller has it: it classifies a project's own Ferraris or hand-held
+    protocol.
+    """
+    kind = PROTOCOL_FITS.get(name) or rotation_method
+    return FITS.get(kind) if kind else None
+
 
 #: Per-axis fit points (Figs. 6-11).
 POINTS: dict[str, pl.DataType] = {

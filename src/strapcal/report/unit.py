@@ -29,6 +29,7 @@ from strapcal.report._common import (
     COEFFICIENT_ROLES,
     InputState,
     cell,
+    fit_of_protocol,
     fmt,
     fmt_se,
     prepare_inputs,
@@ -42,7 +43,7 @@ from strapcal.report.params import ReportParams
 from strapcal.report.svg import PALETTE, Series, Span, xy_plot
 from strapcal.schemas import COEFFICIENTS
 
-__all__ = ["UNIT_INPUTS", "render_unit_report"]
+__all__ = ["UNIT_INPUTS", "certified_gaps", "read_verdict", "render_unit_report"]
 
 #: Every input role the certificate reads.
 UNIT_INPUTS = (
@@ -864,6 +865,110 @@ def _verdict(
     return not reasons, reasons
 
 
+def _accepted(segments: pl.DataFrame | None, session: str, kind: str) -> int:
+    if segments is None:
+        return 0
+    seg = segments.filter(
+        (pl.col("session") == session) & (pl.col("kind") == kind) & pl.col("rejected").is_null()
+    )
+    return seg.height
+
+
+def certified_gaps(
+    *,
+    frames: Mapping[str, pl.DataFrame | None],
+    states: Mapping[str, InputState],
+    failures: Sequence[Mapping[str, Any]],
+    params: ReportParams,
+) -> list[str]:
+    """Why a unit ends without coefficients of its certified method (empty: it has them).
+
+    The unit lacks them when a required input is missing or empty, or when no row of any
+    coefficient input (or of the temperature model) carries the certified method. Each of the
+    unit's sessions whose protocol a fit calibrates, and that has no rows of that fit's method,
+    is then named with the cause: ``0 accepted static segments in session Y``, ``no Ferraris
+    stage (fit.ferraris) for session X``, the failed stages, or a stage whose ``sessions``
+    param leaves it out.
+    """
+    method = params.method
+    rows = present(frames, (*COEFFICIENT_ROLES, "thermal"))
+    has_method = any(
+        f.filter(pl.col("method") == method).height for f in rows if "method" in f.columns
+    )
+    required = [
+        (r, states[r]) for r in params.required_inputs if r in states and states[r].status != "ok"
+    ]
+    if has_method and not required:
+        return []
+    sessions = frames.get("sessions")
+    segments = frames.get("segments")
+    failed = sorted({str(f["stage"]) for f in failures})
+    out: list[str] = []
+    for row in _rows(sessions.sort("session") if sessions is not None else None):
+        session, protocol = str(row["session"]), str(row["protocol"])
+        fit = fit_of_protocol(protocol)
+        if fit is None:
+            continue
+        frame = frames.get(fit.role)
+        if frame is not None and frame.height:
+            if fit.role == "thermal":
+                continue  # the temperature model is the unit's, not a session's
+            mine = frame.filter((pl.col("session") == session) & (pl.col("method") == fit.method))
+            if mine.height:
+                continue
+        # the rate-table fits read rate plateaus, every other fit static poses
+        kind = "rate" if fit.kind in ("gyr_triad", "axis_gyr") else "static"
+        if _accepted(segments, session, kind) == 0:
+            out.append(f"0 accepted {kind} segments in session {session}")
+        elif failed:
+            out.append(f"session {session} not calibrated: stage {', '.join(failed)} failed")
+        elif states[fit.role].status == "absent":
+            out.append(f"no {fit.label} stage ({fit.uses}) for session {session}")
+        else:
+            out.append(
+                f"{fit.uses} wrote no {fit.method} rows for session {session}: add it to "
+                "that stage's sessions param"
+            )
+    if not out:
+        out = [f"required input {r} {st.reason}" for r, st in required]
+    if not out:
+        out = [f"no input holds {method} rows (the certified method, report params.method)"]
+    return out
+
+
+_VERDICT_OPEN = b'<meta name="strapcal-verdict" content="'
+
+
+def _verdict_json(doc: Mapping[str, Any]) -> str:
+    """The verdict as JSON for the certificate's ``strapcal-verdict`` meta element (the
+    template escapes it as an attribute value)."""
+    import json
+
+    return json.dumps(doc, sort_keys=True, ensure_ascii=True)
+
+
+def read_verdict(html: bytes) -> dict[str, Any] | None:
+    """The machine-readable verdict a certificate carries (``None``: not a certificate).
+
+    Keys: ``unit``, ``passed``, ``method`` (certified), ``reasons`` (why it fails) and ``gaps``
+    (:func:`certified_gaps`: why the unit has no coefficients of the certified method; empty
+    when it has them).
+    """
+    import html as _html
+    import json
+
+    start = html.find(_VERDICT_OPEN, 0, 4096)
+    if start < 0:
+        return None
+    start += len(_VERDICT_OPEN)
+    end = html.find(b'"', start)
+    try:
+        doc = json.loads(_html.unescape(html[start:end].decode("utf-8")))
+    except (ValueError, UnicodeDecodeError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
 def render_unit_report(
     *,
     unit: str,
@@ -917,6 +1022,10 @@ def render_unit_report(
     passed, reasons = _verdict(
         unit=unit, states=states, failures=failures, checks=checks, params=params
     )
+    gaps = certified_gaps(frames=frames, states=states, failures=failures, params=params)
+    if gaps:
+        passed = False
+        reasons = [f"no {params.method} coefficients: {g}" for g in gaps] + reasons
 
     sensors = []
     for sensor in ("acc", "gyr"):
@@ -981,6 +1090,15 @@ def render_unit_report(
         "unit": unit,
         "passed": passed,
         "reasons": reasons,
+        "verdict_json": _verdict_json(
+            {
+                "unit": unit,
+                "passed": passed,
+                "method": params.method,
+                "reasons": reasons,
+                "gaps": gaps,
+            }
+        ),
         "date": dates[-1] if dates else "unknown (no session metadata)",
         "sessions": list(sessions.values()),
         "lock_hash": params.lock_hash,
