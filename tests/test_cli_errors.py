@@ -107,7 +107,7 @@ CASES: list[tuple[str, Setup, list[str], str, int | None]] = [
     ("unknown-command", _nothing, ["bogus"], "'bogus'", 2),
     ("unknown-option", _nothing, ["status", "--nope"], "--nope", 2),
     ("jobs-not-integer", _nothing, ["run", "-j", "x"], "'x'", 2),
-    ("missing-required-option", _nothing, ["import", "{files}/flat.csv"], "--format", 2),
+    ("missing-required-option", _nothing, ["import", "{files}/flat.csv"], "--unit", 2),
     # the project
     ("no-pipeline-yaml", _remove("pipeline.yaml"), ["status"], "pipeline.yaml", 2),
     ("pipeline-yaml-binary", _write("pipeline.yaml", b"\x00\xff\xfe"), ["run"], "pipeline.yaml", 2),

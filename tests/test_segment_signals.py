@@ -157,6 +157,7 @@ def sessions_frame(
             "date": ["2026-12-12"],
             "sensor_model": [sensor_model],
             "sensor_model_yaml": [None],
+            "device_id": [None],
             "acc_raw_unit": [acc_raw_unit],
             "gyr_raw_unit": [gyr_raw_unit],
             "sample_rate_hz": [fs],

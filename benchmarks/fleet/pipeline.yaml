@@ -64,6 +64,8 @@ stages:
   report:
     uses: report.unit
     foreach: units
+    # no per-axis stage in this fleet: the certificate needs only the triad fits
+    params: {required_inputs: [acc_coefficients, gyr_coefficients]}
     deps:
       sessions: simulate.sessions
       segments: segment.segments
