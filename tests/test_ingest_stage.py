@@ -160,7 +160,6 @@ def test_split_sources() -> None:
             "a/session.yaml": b"1",
             "a/samples.parquet": b"2",
             "a/sub/x": b"3",
-            "b/samples.parquet": b"4",
             "protocols/p.yml": b"5",
             "protocols/q.yaml": b"6",
             "top.txt": b"7",
@@ -168,6 +167,9 @@ def test_split_sources() -> None:
     )
     assert sessions == {"a": {"session.yaml": b"1", "samples.parquet": b"2", "sub/x": b"3"}}
     assert protos == {"p": b"5", "q": b"6"}
+    # a session folder without session.yaml is an error naming it, never a silent skip
+    with pytest.raises(ConfigError, match=r"^b: session folder without session\.yaml"):
+        split_sources({"a/session.yaml": b"1", "b/samples.parquet": b"4"})
 
 
 def test_simulated_sessions_load_unchanged() -> None:

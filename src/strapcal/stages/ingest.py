@@ -15,6 +15,7 @@ from strapcal.datasets import (
     SESSION_FILE,
     SessionMeta,
     dump_session_yaml,
+    missing_session_file,
 )
 from strapcal.errors import ConfigError, InputError
 from strapcal.pipeline.registry import StageContext, Table, stage
@@ -60,10 +61,15 @@ def split_sources(
     Returns
     -------
     sessions, protocols
-        ``{session: {file name: bytes}}`` for every ``<session>/session.yaml`` present (files in
-        sub-folders keep their relative path), and ``{protocol name: bytes}`` for
-        ``protocols/<name>.yaml`` (or ``.yml``). A session folder named ``protocols`` is not
-        possible (the name is taken by the project's protocol folder).
+        ``{session: {file name: bytes}}`` for every session folder (files in sub-folders keep
+        their relative path), and ``{protocol name: bytes}`` for ``protocols/<name>.yaml`` (or
+        ``.yml``). A session folder named ``protocols`` is not possible (the name is taken by
+        the project's protocol folder).
+
+    Raises
+    ------
+    ConfigError
+        A session folder without session.yaml: it is never dropped without a word.
     """
     sessions: dict[str, dict[str, bytes]] = {}
     protocols: dict[str, bytes] = {}
@@ -75,7 +81,10 @@ def split_sources(
             protocols[rest.rsplit(".", 1)[0]] = data
             continue
         sessions.setdefault(head, {})[rest] = data
-    return {s: f for s, f in sessions.items() if SESSION_FILE in f}, protocols
+    for name, files in sorted(sessions.items()):
+        if SESSION_FILE not in files:
+            raise missing_session_file(name)
+    return sessions, protocols
 
 
 @stage(
