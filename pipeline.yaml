@@ -103,6 +103,8 @@ stages:
       axis_coefficients: axis.coefficients
       acc_coefficients: acc_triad.coefficients
       gyr_coefficients: gyr_triad.coefficients
+      acc_conversions: acc_triad.conversions
+      gyr_conversions: gyr_triad.conversions
       thermal: thermal.thermal
     outs:
       calibration: reports/{unit}.cal.json

@@ -508,6 +508,7 @@ def test_stages_command_lists_every_registered_stage_with_its_params() -> None:
         "coefficients",
         "residuals",
         "covariance",
+        "conversions",
     ]
     bad = cli(None, "stages", "fit.acc_trad")
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [

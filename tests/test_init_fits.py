@@ -9,6 +9,7 @@ recording of ../shared/data goes through ``strapcal import`` the same way.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -293,3 +294,55 @@ def test_real_ferraris_session_init_and_run_pass(tmp_path: Path) -> None:
     verdict = _verdict(root, "imu-1")
     assert verdict["passed"], verdict["reasons"]
     assert _coefficient_rows(root, "ferraris", "imu-1", "ferraris") > 0
+
+
+def test_counts_of_an_unknown_sensor_end_to_end(tmp_path: Path) -> None:
+    """The workflow of a user with an IMU nobody described: a hand-held recording in unsigned
+    counts imported as a plain imu_tk pair with no sensor model, `init`, `run`: the calibration
+    file holds the conversion the fit made from the data, and applying it gives gravity at rest."""
+    from strapcal import protocols
+    from strapcal.sim import draw_unit, get_preset, simulate_session
+
+    text = (
+        "name: handheld37\nversion: 1\ndescription: rest and 37 poses\nsensor: both\n"
+        "options: {free_poses: true, min_static_s: 1}\nsteps:\n"
+        "  - {kind: static, duration_s: 50, label: initial rest}\n"
+        "  - repeat: {times: 37, steps: [{kind: rotation, duration_s: 3, label: 'move {i}'},"
+        " {kind: static, duration_s: 4, label: 'pose {i}'}]}\n"
+    )
+    proto_file = tmp_path / "handheld37.yaml"
+    proto_file.write_text(text)
+    unit = draw_unit(get_preset("unsigned16"), unit="u16-1", seed=4)
+    sim = simulate_session(unit, protocols.parse(text, source="t"), session="s1", seed=4)
+    t = sim.samples["t"].to_numpy()
+    for name, cols in (("acc.txt", ["acc_x", "acc_y", "acc_z"]), ("gyr.txt", ["gyr_x", "gyr_y", "gyr_z"])):  # fmt: skip
+        x = sim.samples.select(cols).to_numpy()
+        (tmp_path / name).write_text(
+            "".join(f"{a:.6f} {p:.0f} {q:.0f} {r:.0f}\n" for a, (p, q, r) in zip(t, x, strict=True))
+        )
+    root = tmp_path / "proj"
+    res = _cli(
+        "import", str(tmp_path / "acc.txt"), "--format", "imu_tk", "--gyro-file",
+        str(tmp_path / "gyr.txt"), "--unit", "u16-1", "--session", "s1", "--protocol",
+        str(proto_file), "-C", str(root),
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "sensor_model: none" in (root / "datasets/u16-1/s1/session.yaml").read_text()
+    assert _cli("init", str(root)).exit_code == 0
+    report = api.run(project=root, executor="inline", quiet=True)
+    assert not report.failed, report.failed
+    cal = json.loads((root / "reports/u16-1.cal.json").read_text())
+    assert cal["method"] == "handheld"
+    assert cal["acc"]["conversion_source"].startswith("data: ellipsoid")
+    assert cal["gyr"]["conversion_source"].startswith("data: rest level and scale")
+    out = tmp_path / "calibrated.parquet"
+    res = _cli(
+        "apply", str(root / "reports/u16-1.cal.json"),
+        str(root / "datasets/u16-1/s1/samples.parquet"), "-o", str(out), "--unit", "u16-1",
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    rest = pl.read_parquet(out).filter(pl.col("t") < 45.0)
+    norm = np.linalg.norm(rest.select(["acc_x", "acc_y", "acc_z"]).to_numpy(), axis=1)
+    assert abs(norm.mean() - 9.80665) < 0.01, norm.mean()
+    w = rest.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()
+    assert np.all(np.abs(w.mean(axis=0)) < 0.05), w.mean(axis=0)  # deg/s: the bias is removed

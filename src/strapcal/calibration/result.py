@@ -22,7 +22,14 @@ from strapcal.calibration.conversion import Conversion, Sensor
 from strapcal.models import ACC_PARAMS, ACC_UOM, GYR_PARAMS, GYR_UOM
 from strapcal.schemas import COEFFICIENTS
 
-__all__ = ["COVARIANCE", "Residuals", "SensorResult", "finite_or_none"]
+__all__ = [
+    "CONVERSIONS",
+    "COVARIANCE",
+    "Residuals",
+    "SensorResult",
+    "conversion_from_row",
+    "finite_or_none",
+]
 
 Array = NDArray[np.float64]
 
@@ -38,6 +45,32 @@ COVARIANCE: dict[str, pl.DataType] = {
     "col": pl.String(),
     "value": pl.Float64(),
 }
+
+#: The per-axis conversion each fit's parameters perturb, one row per (session, sensor, method):
+#: what a calibration file needs beside the coefficients, above all where the conversion came
+#: from the data (raw counts of an unknown sensor) and no session declares it.
+CONVERSIONS: dict[str, pl.DataType] = {
+    "unit": pl.String(),
+    "session": pl.String(),
+    "sensor": pl.String(),
+    "method": pl.String(),
+    **{f"offset_{a}": pl.Float64() for a in "xyz"},
+    **{f"scale_{a}": pl.Float64() for a in "xyz"},
+    "raw_unit": pl.String(),
+    "source": pl.String(),
+}
+
+
+def conversion_from_row(row: dict[str, Any]) -> Conversion:
+    """The :class:`Conversion` of one :data:`CONVERSIONS` row."""
+    sensor = str(row["sensor"])
+    return Conversion.of(
+        "acc" if sensor == "acc" else "gyr",
+        offset=[row[f"offset_{a}"] for a in "xyz"],
+        scale=[row[f"scale_{a}"] for a in "xyz"],
+        raw_unit=str(row["raw_unit"]),
+        source=str(row["source"]),
+    )
 
 
 def finite_or_none(x: Any) -> float | None:
@@ -162,6 +195,21 @@ class SensorResult:
             },
             schema=COVARIANCE,
         )
+
+    def conversion_rows(self, *, unit: str, session: str) -> pl.DataFrame:
+        """The :data:`CONVERSIONS` row of this result."""
+        c = self.conversion
+        row: dict[str, Any] = {
+            "unit": unit,
+            "session": session,
+            "sensor": self.sensor,
+            "method": self.method,
+            **{f"offset_{a}": c.offset[j] for j, a in enumerate("xyz")},
+            **{f"scale_{a}": c.scale[j] for j, a in enumerate("xyz")},
+            "raw_unit": c.raw_unit,
+            "source": c.source,
+        }
+        return pl.DataFrame([row], schema=CONVERSIONS)
 
     def coefficient_dicts(self) -> list[dict[str, Any]]:
         """The coefficients as plain JSON rows."""

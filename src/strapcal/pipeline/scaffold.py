@@ -408,6 +408,7 @@ def pipeline_yaml(sessions: Sequence[FoundSession], *, project: str) -> str:
                 for line in report_deps
                 if "_coefficients:" in line or line.strip().startswith("thermal:")
             ],
+            *_conversion_deps(report_deps),
             "    outs:",
             "      calibration: reports/{unit}.cal.json",
         ]
@@ -442,3 +443,27 @@ def pipeline_yaml(sessions: Sequence[FoundSession], *, project: str) -> str:
         "      html: reports/fleet.html",
     ]
     return "\n".join(lines) + "\n"
+
+
+#: Fit stages that publish the conversion their parameters perturb (output ``conversions``).
+_CONVERTING = ("fit.acc_triad", "fit.gyr_triad", "fit.ferraris", "fit.handheld")
+
+
+def _conversion_deps(report_deps: list[str]) -> list[str]:
+    """The ``acc_conversions``/``gyr_conversions`` deps of the calibration stage: the
+    conversions output of the stage that gives each sensor's coefficients."""
+    out: list[str] = []
+    for line in report_deps:
+        role, _, target = line.strip().partition(": ")
+        stage, _, output = target.partition(".")
+        if output != "coefficients" or not role.endswith("_coefficients"):
+            continue
+        kind = role.removesuffix("_coefficients")
+        if kind in ("acc", "gyr"):
+            out.append(f"      {kind}_conversions: {stage}.conversions")
+        elif kind in ("ferraris", "handheld"):
+            out += [
+                f"      acc_conversions: {stage}.conversions",
+                f"      gyr_conversions: {stage}.conversions",
+            ]
+    return list(dict.fromkeys(out))

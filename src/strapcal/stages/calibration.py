@@ -8,8 +8,9 @@ same value as ``report.unit``'s ``params.method``; default the report's). Publis
 ``strapcal export FILE`` read it.
 
 Per sensor the file takes the session with that method's coefficients (the most recent by date,
-then session id, when there are several), the conversion the fit perturbed (the session's
-per-axis fit, sensor model or SI unit, as the fit stages choose it), the site's gravity, the
+then session id, when there are several), the conversion the fit perturbed (the one the fit
+stage published in its ``conversions`` output, bound as ``acc_conversions``/``gyr_conversions``;
+without them the session's declared per-axis fit, sensor model or SI unit), the site's gravity, the
 session date and source hashes, and, where ``thermal`` has a model of the method, that
 temperature model.
 
@@ -29,7 +30,12 @@ import polars as pl
 from strapcal.calfile import calibration_from_results, dumps_calibration, temperature_model_of
 from strapcal.calibration.conversion import Conversion
 from strapcal.calibration.core import ROTATION_METHODS
-from strapcal.calibration.result import Residuals, SensorResult
+from strapcal.calibration.result import (
+    CONVERSIONS,
+    Residuals,
+    SensorResult,
+    conversion_from_row,
+)
 from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError, FitError
 from strapcal.models import ACC_PARAMS, GYR_PARAMS
@@ -51,6 +57,10 @@ FIT_ROLES = (
     "variant_coefficients",
     "robust_coefficients",
 )
+
+#: The fit stages' ``conversions`` outputs: the conversion each fit's parameters perturb (the
+#: one source of it where the fit made it from the data).
+CONVERSION_ROLES = ("acc_conversions", "gyr_conversions")
 
 _MODULES = (
     "strapcal.calfile",
@@ -140,6 +150,42 @@ def _coefficients(ctx: StageContext, unit: str) -> pl.DataFrame:
     )
 
 
+def _published(ctx: StageContext) -> pl.DataFrame | None:
+    parts = [t for r in CONVERSION_ROLES if (t := optional_table(ctx, r)) is not None and t.height]
+    return pl.concat([p.select(list(CONVERSIONS)) for p in parts]) if parts else None
+
+
+def _conversion(
+    published: pl.DataFrame | None,
+    unit: str,
+    session: str,
+    sensor: str,
+    method: str,
+    row: dict[str, Any],
+    axis: pl.DataFrame | None,
+) -> Conversion:
+    """The conversion the fit of (session, sensor, method) perturbed: the one it published, else
+    (pipelines that bind no ``*_conversions``) the session's declared one."""
+    if published is not None:
+        hit = published.filter(
+            (pl.col("unit") == unit)
+            & (pl.col("session") == session)
+            & (pl.col("sensor") == sensor)
+            & (pl.col("method") == method)
+        )
+        if hit.height:
+            return conversion_from_row(hit.row(0, named=True))
+    try:
+        conv = session_conversion_of(sensor, row, axis)  # type: ignore[arg-type]
+    except FitError as exc:
+        raise FitError(
+            f"calibration.file: unit {unit!r}: {exc}; the {method} fit derived its conversion "
+            f"from the data: bind its conversions output ({sensor}_conversions)"
+        ) from None
+    assert conv is not None
+    return conv
+
+
 def _latest(sessions: list[str], rows: Mapping[str, dict[str, Any]]) -> str:
     return max(sessions, key=lambda s: (str(rows[s].get("date") or ""), s))
 
@@ -148,7 +194,7 @@ def _latest(sessions: list[str], rows: Mapping[str, dict[str, Any]]) -> str:
     "calibration.file",
     params=CalibrationFileParams,
     inputs=("sessions",),
-    optional_inputs=(*FIT_ROLES, "axis_coefficients", "thermal"),
+    optional_inputs=(*FIT_ROLES, *CONVERSION_ROLES, "axis_coefficients", "thermal"),
     outputs={"calibration": Blob(".json")},
     scope="unit",
     modules=_MODULES,
@@ -168,6 +214,7 @@ def calibration_file(
     # The rotation fits convert with the session's declared conversion alone; the triad fits
     # with the per-axis fits where they exist (fit.ferraris/fit.handheld vs fit.*_triad).
     axis = None if method in ROTATION_METHODS else optional_table(ctx, "axis_coefficients")
+    published = _published(ctx)
     results: list[SensorResult] = []
     chosen: dict[str, str] = {}
     convs: dict[str, set[Conversion]] = {}
@@ -184,18 +231,13 @@ def calibration_file(
                 "fit stage of that method or set params.method"
             )
         for s in have:
-            try:
-                conv = session_conversion_of(sensor, session_rows[s], axis)  # type: ignore[arg-type]
-            except FitError as exc:
-                raise FitError(
-                    f"calibration.file: unit {unit!r}: {exc}; the {method} fit derived its "
-                    "conversion from the data and does not publish it"
-                ) from None
-            assert conv is not None
-            convs.setdefault(sensor, set()).add(conv)
+            convs.setdefault(sensor, set()).add(
+                _conversion(published, unit, s, sensor, method, session_rows[s], axis)
+            )
         chosen[sensor] = _latest(have, session_rows)
-        conv = session_conversion_of(sensor, session_rows[chosen[sensor]], axis)  # type: ignore[arg-type]
-        assert conv is not None
+        conv = _conversion(
+            published, unit, chosen[sensor], sensor, method, session_rows[chosen[sensor]], axis
+        )
         results.append(
             result_from_coefficients(
                 rows.filter(pl.col("session") == chosen[sensor]), sensor=sensor, conversion=conv

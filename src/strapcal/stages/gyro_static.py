@@ -22,7 +22,7 @@ import polars as pl
 
 from strapcal.calibration import core
 from strapcal.calibration.conversion import Conversion
-from strapcal.calibration.result import SensorResult
+from strapcal.calibration.result import CONVERSIONS, SensorResult
 from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError
 from strapcal.pipeline.registry import StageContext, Table, stage
@@ -149,22 +149,33 @@ def _session(
     return samples, segments, acc, gyr
 
 
-def _coefficients(unit: str, session: str, *results: SensorResult) -> pl.DataFrame:
-    return pl.concat([r.to_coefficients(unit=unit, session=session) for r in results])
+def _rows(unit: str, session: str, *results: SensorResult) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """COEFFICIENTS and CONVERSIONS rows of a session's results."""
+    return (
+        pl.concat([r.to_coefficients(unit=unit, session=session) for r in results]),
+        pl.concat([r.conversion_rows(unit=unit, session=session) for r in results]),
+    )
+
+
+def _finish(rows: list[tuple[pl.DataFrame, pl.DataFrame]]) -> dict[str, pl.DataFrame]:
+    return {
+        "coefficients": concat_or_empty([c for c, _ in rows], COEFFICIENTS),
+        "conversions": concat_or_empty([v for _, v in rows], CONVERSIONS),
+    }
 
 
 @stage(
     "fit.ferraris",
     params=FerrarisParams,
     inputs=("samples", "segments", "sessions"),
-    outputs={"coefficients": Table(COEFFICIENTS)},
+    outputs={"coefficients": Table(COEFFICIENTS), "conversions": Table(CONVERSIONS)},
     modules=_MODULES,
 )
 def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFrame]:
     """Ferraris calibration (6 poses + 3 rotations) of each selected session."""
     from strapcal.protocols import parse
 
-    out: list[pl.DataFrame] = []
+    out: list[tuple[pl.DataFrame, pl.DataFrame]] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         proto = parse(str(row["protocol_yaml"]), source=f"sessions[{row['session']}].protocol_yaml")
         samples, segments, acc_c, gyr_c = _session(ctx, row, from_data=False)
@@ -180,20 +191,20 @@ def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFram
             angle_tol=params.angle_tol,
             what=f"fit.ferraris: session {row['session']!r}",
         )
-        out.append(_coefficients(ctx.unit or row["unit"], row["session"], acc, gyr))
-    return {"coefficients": concat_or_empty(out, COEFFICIENTS)}
+        out.append(_rows(ctx.unit or row["unit"], row["session"], acc, gyr))
+    return _finish(out)
 
 
 @stage(
     "fit.handheld",
     params=HandheldParams,
     inputs=("samples", "segments", "sessions"),
-    outputs={"coefficients": Table(COEFFICIENTS)},
+    outputs={"coefficients": Table(COEFFICIENTS), "conversions": Table(CONVERSIONS)},
     modules=_MODULES,
 )
 def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFrame]:
     """Hand-held calibration (static poses + free rotations) of each selected session."""
-    out: list[pl.DataFrame] = []
+    out: list[tuple[pl.DataFrame, pl.DataFrame]] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
         samples, segments, acc_c, gyr_c = _session(ctx, row, from_data=True)
         model = session_model(row)
@@ -210,8 +221,8 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
             raw_units=(str(row["acc_raw_unit"]), str(row["gyr_raw_unit"])),
             what=f"fit.handheld: session {row['session']!r}",
         )
-        out.append(_coefficients(ctx.unit or row["unit"], row["session"], acc, gyr))
-    return {"coefficients": concat_or_empty(out, COEFFICIENTS)}
+        out.append(_rows(ctx.unit or row["unit"], row["session"], acc, gyr))
+    return _finish(out)
 
 
 def _sim_inputs(protocol_name: str) -> dict[str, pl.DataFrame]:

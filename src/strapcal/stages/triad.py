@@ -25,7 +25,7 @@ import polars as pl
 
 from strapcal.calibration import core
 from strapcal.calibration.conversion import Conversion
-from strapcal.calibration.result import COVARIANCE, Residuals, SensorResult
+from strapcal.calibration.result import CONVERSIONS, COVARIANCE, Residuals, SensorResult
 from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError
 from strapcal.fit.triad import TriadFit, norm_residual_keep
@@ -210,6 +210,7 @@ def _finish(coeffs: list[pl.DataFrame], resid: list[pl.DataFrame]) -> dict[str, 
         "coefficients": Table(COEFFICIENTS),
         "residuals": Table(RESIDUALS),
         "covariance": Table(COVARIANCE),
+        "conversions": Table(CONVERSIONS),
     },
     modules=_MODULES,
 )
@@ -222,6 +223,7 @@ def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFra
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
     covs: list[pl.DataFrame] = []
+    convs: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
         seg = segments.filter(pl.col("session") == row["session"])
         what = f"fit.acc_triad: session {row['session']!r}"
@@ -229,6 +231,7 @@ def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFra
         for o in core.acc_triad(seg, conversion=conv, site=site, methods=params.methods, what=what):
             coeffs.append(o.result.to_coefficients(unit=unit, session=row["session"]))
             covs.append(o.result.covariance_rows(unit=unit, session=row["session"]))
+            convs.append(o.result.conversion_rows(unit=unit, session=row["session"]))
             resid.append(
                 _residual_rows(
                     o.fit,
@@ -238,7 +241,11 @@ def acc_triad(ctx: StageContext, params: AccTriadParams) -> dict[str, pl.DataFra
                     se=norm_sigma(o.means.value, o.means.sigma),
                 )
             )
-    return {**_finish(coeffs, resid), "covariance": concat_or_empty(covs, COVARIANCE)}
+    return {
+        **_finish(coeffs, resid),
+        "covariance": concat_or_empty(covs, COVARIANCE),
+        "conversions": concat_or_empty(convs, CONVERSIONS),
+    }
 
 
 def _declared(conv: Conversion | None) -> Conversion:
@@ -318,7 +325,11 @@ def _acc_reference(
     params=GyrTriadParams,
     inputs=("segments", "sessions"),
     optional_inputs=("axis", "acc_triad", "acc_covariance"),
-    outputs={"coefficients": Table(COEFFICIENTS), "residuals": Table(RESIDUALS)},
+    outputs={
+        "coefficients": Table(COEFFICIENTS),
+        "residuals": Table(RESIDUALS),
+        "conversions": Table(CONVERSIONS),
+    },
     modules=_MODULES,
 )
 def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFrame]:
@@ -330,6 +341,7 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
     acc_cov = optional_table(ctx, "acc_covariance")
     coeffs: list[pl.DataFrame] = []
     resid: list[pl.DataFrame] = []
+    convs: list[pl.DataFrame] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=unit):
         seg = segments.filter(pl.col("session") == row["session"])
         what = f"fit.gyr_triad: session {row['session']!r}"
@@ -345,6 +357,7 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
             what=what,
         ):  # fmt: skip
             coeffs.append(o.result.to_coefficients(unit=unit, session=row["session"]))
+            convs.append(o.result.conversion_rows(unit=unit, session=row["session"]))
             w_ref = o.segments.select(["cmd_wx", "cmd_wy", "cmd_wz"]).to_numpy().astype(np.float64)
             w_o, sigma = o.means.value, o.means.sigma
             norm = o.fit.residual_kind == "norm"
@@ -354,7 +367,7 @@ def gyr_triad(ctx: StageContext, params: GyrTriadParams) -> dict[str, pl.DataFra
             resid.append(
                 _residual_rows(o.fit, unit=unit, session=row["session"], seg_ids=ids, se=se)
             )
-    return _finish(coeffs, resid)
+    return {**_finish(coeffs, resid), "conversions": concat_or_empty(convs, CONVERSIONS)}
 
 
 # --------------------------------------------------------------------------- examples
