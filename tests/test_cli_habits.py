@@ -45,3 +45,17 @@ def test_help_takes_h_and_shows_usual_metavars(path: list[str]) -> None:
     # arguments in capitals (FILE, TARGETS), as GNU and click tools write them
     for arg in re.findall(r"[\[{]([A-Za-z_]+)[\]}]", usage.split("[OPTIONS]", 1)[-1]):
         assert arg.isupper(), usage
+
+
+def test_every_command_with_a_project_option_takes_c() -> None:
+    """`-C DIR` is the short form of --project everywhere (as git and make have it)."""
+    root = typer.main.get_command(app)
+    missing = []
+    for path in _paths():
+        cmd = root
+        for name in path:
+            cmd = cmd.commands[name]  # type: ignore[attr-defined]
+        for p in cmd.params:
+            if "--project" in getattr(p, "opts", ()) and "-C" not in p.opts:
+                missing.append(" ".join(path))
+    assert not missing, missing

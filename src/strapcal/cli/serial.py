@@ -179,7 +179,9 @@ def record(
     protocol: str = typer.Option(..., help="protocol name or YAML file"),
     unit: str = typer.Option(..., help="unit id"),
     session: str = typer.Option(..., help="session id"),
-    project: Path = typer.Option(Path("."), help="project folder (holds datasets/)"),
+    project: Path = typer.Option(
+        Path("."), "--project", "-C", help="project folder (holds datasets/)"
+    ),
     auto: bool = typer.Option(False, help="scripted station: advance the device, no prompts"),
     resume: bool = typer.Option(False, help="continue an interrupted recording"),
     mode: str = typer.Option("binary", help="binary | ascii frames on the line"),
