@@ -14,7 +14,7 @@ same recording gives the same coefficients and standard errors on both paths.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -271,22 +271,39 @@ def acc_triad(
     means = converted_means(static, conversion)
     g_dir = static.select(["cmd_gx", "cmd_gy", "cmd_gz"]).to_numpy().astype(np.float64)
     g_dir_arg = g_dir if np.all(np.isfinite(g_dir)) else None
-    temp = mean_temp(static)
+    return _each_method(
+        methods,
+        lambda m: fit_acc_triad(
+            means.value, sigma=means.sigma, g_local=site.gravity, method=m, g_dir=g_dir_arg
+        ),
+        conversion=conversion,
+        means=means,
+        segments=static,
+        what=what,
+    )
+
+
+def _each_method(
+    methods: Sequence[str],
+    fit_one: Callable[[Any], TriadFit],
+    *,
+    conversion: Conversion,
+    means: ConvertedMeans,
+    segments: pl.DataFrame,
+    what: str,
+) -> list[TriadOutcome]:
+    """One triad fit per method, each a :class:`TriadOutcome`; a fit's failure or
+    non-convergence is a :class:`FitError` starting with ``what``."""
+    temp = mean_temp(segments)
     out: list[TriadOutcome] = []
     for method in methods:
         try:
-            fit = fit_acc_triad(
-                means.value,
-                sigma=means.sigma,
-                g_local=site.gravity,
-                method=method,  # type: ignore[arg-type]
-                g_dir=g_dir_arg,
-            )
+            fit = fit_one(method)
         except FitError as exc:
             raise FitError(f"{what}: {exc}") from None
         result = from_triad(fit, conversion, temp_c=temp)
         _require_converged(result, what)
-        out.append(TriadOutcome(result=result, fit=fit, means=means, segments=static))
+        out.append(TriadOutcome(result=result, fit=fit, means=means, segments=segments))
     return out
 
 
@@ -332,24 +349,16 @@ def gyr_triad(
     gkw: dict[str, Any] = {}
     if acc is not None:
         gkw = gravity_reference(acc, converted_means(rate, acc.conversion))
-    temp = mean_temp(rate)
-    out: list[TriadOutcome] = []
-    for method in methods:
-        try:
-            fit = fit_gyr_triad(
-                means.value,
-                sigma=means.sigma,
-                w_ref=w_ref,
-                method=method,  # type: ignore[arg-type]
-                residual=residual,
-                **gkw,
-            )
-        except FitError as exc:
-            raise FitError(f"{what}: {exc}") from None
-        result = from_triad(fit, conversion, temp_c=temp)
-        _require_converged(result, what)
-        out.append(TriadOutcome(result=result, fit=fit, means=means, segments=rate))
-    return out
+    return _each_method(
+        methods,
+        lambda m: fit_gyr_triad(
+            means.value, sigma=means.sigma, w_ref=w_ref, method=m, residual=residual, **gkw
+        ),
+        conversion=conversion,
+        means=means,
+        segments=rate,
+        what=what,
+    )
 
 
 # --------------------------------------------------------------------------- rotations
