@@ -426,11 +426,19 @@ def test_no_io_guard_allows_in_memory_buffers() -> None:
 #: - ``strapcal.pipeline`` and ``strapcal.pipeline.registry``: the declaration API (``stage``,
 #:   ``StageContext``, ``Table``, ``Blob``), which computes nothing on the data. Like the runner
 #:   that fills the context, the engine is versioned by ``KEY_SCHEME``, not fingerprinted.
+#: - ``strapcal.stages._modules``: the names of the modules the calibrating stages declare, data
+#:   only; every module it names is itself declared and fingerprinted.
 #: Not excluded: ``strapcal.schemas`` (stages build and cast their outputs with its column lists
 #: and dtypes; ``CONTRACT_VERSION`` is bumped by hand, a fingerprint cannot be forgotten) and the
 #: rest of ``strapcal.pipeline`` (``sim.simulate`` hashes files encoded by ``store.parquet_bytes``).
 ENGINE_MODULES = frozenset(
-    {"strapcal", "strapcal.errors", "strapcal.pipeline", "strapcal.pipeline.registry"}
+    {
+        "strapcal",
+        "strapcal.errors",
+        "strapcal.pipeline",
+        "strapcal.pipeline.registry",
+        "strapcal.stages._modules",
+    }
 )
 
 _DEFS = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)

@@ -27,6 +27,7 @@ from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
 from strapcal.sensors import session_sensor_model
 from strapcal.stages._common import concat_or_empty, example_sessions
+from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = ["EXAMPLES", "AxisFitParams", "fit_axis"]
 
@@ -69,29 +70,7 @@ class AxisFitParams:
     params=AxisFitParams,
     inputs=("segments", "sessions"),
     outputs={"coefficients": Table(COEFFICIENTS), "points": Table(POINTS)},
-    modules=(
-        "strapcal.calibration.conversion",
-        "strapcal.calibration.core",
-        "strapcal.calibration.result",
-        "strapcal.calibration.site",
-        "strapcal.datasets",
-        "strapcal.fit.axis",
-        "strapcal.fit.ellipsoid",
-        "strapcal.fit.ferraris",
-        "strapcal.fit.gravity",
-        "strapcal.fit.handheld",
-        "strapcal.fit.observability",
-        "strapcal.fit.residuals",
-        "strapcal.fit.triad",
-        "strapcal.fit.uncertainty",
-        "strapcal.models",
-        "strapcal.protocols.model",
-        "strapcal.schemas",
-        "strapcal.segment.select",
-        "strapcal.segment.stats",
-        "strapcal.sensors",
-        "strapcal.stages._common",
-    ),
+    modules=(*COMMON_MODULES, "strapcal.fit.axis"),
 )
 def fit_axis(ctx: StageContext, params: AxisFitParams) -> dict[str, pl.DataFrame]:
     """Per-axis straight-line fits raw = S_f * input + b of the tilt and rate sweep sessions."""

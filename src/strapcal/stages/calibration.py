@@ -43,6 +43,7 @@ from strapcal.pipeline.registry import Blob, StageContext, stage
 from strapcal.report.params import ReportParams
 from strapcal.schemas import COEFFICIENTS
 from strapcal.stages._common import optional_table, session_conversion_of
+from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = ["EXAMPLES", "CalibrationFileParams", "calibration_file", "result_from_coefficients"]
 
@@ -62,30 +63,7 @@ FIT_ROLES = (
 #: one source of it where the fit made it from the data).
 CONVERSION_ROLES = ("acc_conversions", "gyr_conversions")
 
-_MODULES = (
-    "strapcal.calfile",
-    "strapcal.calibration.conversion",
-    "strapcal.calibration.core",
-    "strapcal.calibration.result",
-    "strapcal.calibration.site",
-    "strapcal.fit.ellipsoid",
-    "strapcal.fit.ferraris",
-    "strapcal.fit.gravity",
-    "strapcal.fit.handheld",
-    "strapcal.fit.observability",
-    "strapcal.fit.residuals",
-    "strapcal.fit.triad",
-    "strapcal.fit.uncertainty",
-    "strapcal.models",
-    "strapcal.protocols.model",
-    "strapcal.report.params",
-    "strapcal.schemas",
-    "strapcal.segment.select",
-    "strapcal.segment.stats",
-    "strapcal.sensors",
-    "strapcal.stages._common",
-    "strapcal.thermal",
-)
+_MODULES = (*COMMON_MODULES, "strapcal.calfile", "strapcal.report.params", "strapcal.thermal")
 
 
 @dataclass(frozen=True)

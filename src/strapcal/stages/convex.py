@@ -37,6 +37,7 @@ from strapcal.stages._common import (
     select_sessions,
     session_means,
 )
+from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = ["EXAMPLES", "AccConvexParams", "acc_convex"]
 
@@ -114,29 +115,7 @@ class AccConvexParams:
     inputs=("segments", "sessions"),
     optional_inputs=("axis",),
     outputs={"coefficients": Table(COEFFICIENTS), "constraints": Table(CONSTRAINTS)},
-    modules=(
-        "strapcal.calibration.conversion",
-        "strapcal.calibration.core",
-        "strapcal.calibration.result",
-        "strapcal.calibration.site",
-        "strapcal.datasets",
-        "strapcal.fit.convex",
-        "strapcal.fit.ellipsoid",
-        "strapcal.fit.ferraris",
-        "strapcal.fit.gravity",
-        "strapcal.fit.handheld",
-        "strapcal.fit.observability",
-        "strapcal.fit.residuals",
-        "strapcal.fit.triad",
-        "strapcal.fit.uncertainty",
-        "strapcal.models",
-        "strapcal.protocols.model",
-        "strapcal.schemas",
-        "strapcal.segment.select",
-        "strapcal.segment.stats",
-        "strapcal.sensors",
-        "strapcal.stages._common",
-    ),
+    modules=(*COMMON_MODULES, "strapcal.fit.convex"),
 )
 def acc_convex(ctx: StageContext, params: AccConvexParams) -> dict[str, pl.DataFrame]:
     """Constrained / robust / sparse accelerometer triad fits and the convex initialiser."""

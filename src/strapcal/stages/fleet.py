@@ -11,6 +11,7 @@ from strapcal.audit import AUDIT, REGISTRY, AuditParams, audit_fleet, build_regi
 from strapcal.errors import FitError, InputError
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS, SESSIONS
+from strapcal.stages._modules import COMMON_MODULES
 from strapcal.thermal import (
     THERMAL,
     ThermalModel,
@@ -119,30 +120,7 @@ def _with_ramp_points(
     inputs=("sessions",),
     optional_inputs=(*_COEFF_ROLES, "segments"),
     outputs={"thermal": Table(THERMAL), "status": Table(THERMAL_STATUS)},
-    modules=(
-        "strapcal.audit",
-        "strapcal.calibration.conversion",
-        "strapcal.calibration.core",
-        "strapcal.calibration.result",
-        "strapcal.calibration.site",
-        "strapcal.datasets",
-        "strapcal.fit.ellipsoid",
-        "strapcal.fit.ferraris",
-        "strapcal.fit.gravity",
-        "strapcal.fit.handheld",
-        "strapcal.fit.observability",
-        "strapcal.fit.residuals",
-        "strapcal.fit.triad",
-        "strapcal.fit.uncertainty",
-        "strapcal.models",
-        "strapcal.protocols.model",
-        "strapcal.schemas",
-        "strapcal.segment.select",
-        "strapcal.segment.stats",
-        "strapcal.sensors",
-        "strapcal.stages._common",
-        "strapcal.thermal",
-    ),
+    modules=(*COMMON_MODULES, "strapcal.audit", "strapcal.thermal"),
 )
 def thermal_fit(ctx: StageContext, params: ThermalParams) -> dict[str, pl.DataFrame]:
     """Fit each coefficient of the unit against temperature across its sessions.

@@ -34,32 +34,10 @@ from strapcal.stages._common import (
     session_conversion_of,
     session_model,
 )
+from strapcal.stages._modules import COMMON_MODULES
 
 #: The modules both stages compute with (their source enters the cache keys).
-_MODULES = (
-    "strapcal.calibration.conversion",
-    "strapcal.calibration.core",
-    "strapcal.calibration.result",
-    "strapcal.calibration.site",
-    "strapcal.datasets",
-    "strapcal.fit.ellipsoid",
-    "strapcal.fit.ferraris",
-    "strapcal.fit.gravity",
-    "strapcal.fit.handheld",
-    "strapcal.fit.observability",
-    "strapcal.fit.residuals",
-    "strapcal.fit.triad",
-    "strapcal.fit.uncertainty",
-    "strapcal.models",
-    "strapcal.protocols",
-    "strapcal.protocols.loader",
-    "strapcal.protocols.model",
-    "strapcal.schemas",
-    "strapcal.segment.select",
-    "strapcal.segment.stats",
-    "strapcal.sensors",
-    "strapcal.stages._common",
-)
+_MODULES = (*COMMON_MODULES, "strapcal.protocols", "strapcal.protocols.loader")
 
 __all__ = ["EXAMPLES", "FerrarisParams", "HandheldParams", "ferraris", "handheld"]
 

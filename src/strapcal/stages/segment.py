@@ -30,6 +30,7 @@ from strapcal.protocols.model import Protocol
 from strapcal.schemas import SAMPLES, SEGMENTS
 from strapcal.segment import SEGMENT_COLUMNS, SegmentParams, detect_segments
 from strapcal.stages._common import example_sessions, session_model
+from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = ["EXAMPLES", "segment_detect"]
 
@@ -50,30 +51,11 @@ def _protocol(yaml_text: str | None, *, where: str) -> Protocol:
     inputs=("samples", "sessions"),
     outputs={"segments": Table(SEGMENTS)},
     modules=(
-        "strapcal.calibration.conversion",
-        "strapcal.calibration.core",
-        "strapcal.calibration.result",
-        "strapcal.calibration.site",
-        "strapcal.datasets",
-        "strapcal.fit.ellipsoid",
-        "strapcal.fit.ferraris",
-        "strapcal.fit.gravity",
-        "strapcal.fit.handheld",
-        "strapcal.fit.observability",
-        "strapcal.fit.residuals",
-        "strapcal.fit.triad",
-        "strapcal.fit.uncertainty",
-        "strapcal.models",
+        *COMMON_MODULES,
         "strapcal.protocols.loader",
-        "strapcal.protocols.model",
-        "strapcal.schemas",
         "strapcal.segment",
         "strapcal.segment.detect",
         "strapcal.segment.match",
-        "strapcal.segment.select",
-        "strapcal.segment.stats",
-        "strapcal.sensors",
-        "strapcal.stages._common",
     ),
 )
 def segment_detect(ctx: StageContext, params: SegmentParams) -> dict[str, pl.DataFrame]:

@@ -42,6 +42,7 @@ from strapcal.stages._common import (
     session_conversion_of,
     session_names,
 )
+from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = [
     "EXAMPLES",
@@ -67,28 +68,7 @@ RESIDUALS: dict[str, pl.DataType] = {
 
 _METHODS = ("triad_lm", "paper_one_step")
 #: The modules both triad stages compute with (their source enters the cache keys).
-_MODULES = (
-    "strapcal.calibration.conversion",
-    "strapcal.calibration.core",
-    "strapcal.calibration.result",
-    "strapcal.calibration.site",
-    "strapcal.datasets",
-    "strapcal.fit.ellipsoid",
-    "strapcal.fit.ferraris",
-    "strapcal.fit.gravity",
-    "strapcal.fit.handheld",
-    "strapcal.fit.observability",
-    "strapcal.fit.residuals",
-    "strapcal.fit.triad",
-    "strapcal.fit.uncertainty",
-    "strapcal.models",
-    "strapcal.protocols.model",
-    "strapcal.schemas",
-    "strapcal.segment.select",
-    "strapcal.segment.stats",
-    "strapcal.sensors",
-    "strapcal.stages._common",
-)
+_MODULES = COMMON_MODULES
 
 
 def _check_methods(methods: Any, name: str) -> tuple[str, ...]:

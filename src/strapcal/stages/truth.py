@@ -65,6 +65,7 @@ from strapcal.stages._common import (
     session_conversion,
     session_names,
 )
+from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = ["BASIS", "EXAMPLES", "TruthForFitParams", "truth_for_fit"]
 
@@ -379,29 +380,7 @@ def _triad_rows(
         "gyr_triad",
     ),
     outputs={"truth": Table(COEFFICIENTS), "basis": Table(BASIS)},
-    modules=(
-        "strapcal.calibration.conversion",
-        "strapcal.calibration.core",
-        "strapcal.calibration.result",
-        "strapcal.calibration.site",
-        "strapcal.datasets",
-        "strapcal.fit.ellipsoid",
-        "strapcal.fit.ferraris",
-        "strapcal.fit.gravity",
-        "strapcal.fit.handheld",
-        "strapcal.fit.observability",
-        "strapcal.fit.residuals",
-        "strapcal.fit.triad",
-        "strapcal.fit.uncertainty",
-        "strapcal.models",
-        "strapcal.protocols.model",
-        "strapcal.schemas",
-        "strapcal.segment.select",
-        "strapcal.segment.stats",
-        "strapcal.sensors",
-        "strapcal.sim.reexpress",
-        "strapcal.stages._common",
-    ),
+    modules=(*COMMON_MODULES, "strapcal.sim.reexpress"),
 )
 def truth_for_fit(ctx: StageContext, params: TruthForFitParams) -> dict[str, pl.DataFrame]:
     """The truth re-expressed for the conversion and gauge of each fit (module docstring)."""
