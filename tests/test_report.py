@@ -403,15 +403,35 @@ def test_allan_random_walk_of_white_noise() -> None:
     np.testing.assert_allclose(r.adev[:8], sigma / np.sqrt(fs * r.taus[:8]), rtol=0.05)
 
 
+def _flicker(rng: np.random.Generator, n: int, fs: float, h: float) -> np.ndarray:
+    """Noise of one-sided PSD ``h / f`` (flicker), shaped in the frequency domain."""
+    f = np.fft.rfftfreq(n, 1.0 / fs)
+    amp = np.zeros(f.size)
+    amp[1:] = np.sqrt(h / f[1:] * n * fs / 4.0)  # E|X_k|^2 = S(f_k) n fs / 2
+    spec = amp * (rng.normal(size=f.size) + 1j * rng.normal(size=f.size))
+    spec[-1] = spec[-1].real * np.sqrt(2.0)  # the Nyquist bin is real
+    return np.fft.irfft(spec, n=n)
+
+
 def test_allan_bias_instability_of_a_flicker_floor() -> None:
-    # white noise plus a random walk: the minimum is where the two lines meet, inside the range
+    # IEEE 952: a rate PSD of B^2 / (2 pi f) (two-sided, B^2 / (pi f) one-sided) has the Allan
+    # floor sigma^2 = 2 ln2 B^2 / pi; white noise before it and a rate random walk
+    # (K sqrt(tau / 3), crossing the floor at 1000 s) after it
     rng = np.random.default_rng(4)
-    fs, n = 100.0, 400_000
-    y = rng.normal(0, 0.05, n) + np.cumsum(rng.normal(0, 2e-4, n))
+    fs, n, b_true = 100.0, 2**20, 0.01
+    floor = b_true * np.sqrt(2.0 * np.log(2.0) / np.pi)
+    k_rrw = floor / np.sqrt(1000.0 / 3.0)
+    y = (
+        _flicker(rng, n, fs, b_true**2 / np.pi)
+        + rng.normal(0, 0.02, n)
+        + np.cumsum(rng.normal(0, k_rrw / np.sqrt(fs), n))
+    )
     r = allan_deviation(channel="acc_x", values=y, rate_hz=fs, gyro=False)
+    on_floor = (r.taus >= 2.0) & (r.taus <= 50.0)
+    np.testing.assert_allclose(r.adev[on_floor], floor, rtol=0.06)  # the floor is there
     assert not r.bias_instability_bound
-    assert r.bias_instability == pytest.approx(float(r.adev.min()) / 0.664)
-    assert r.taus[0] < r.bias_instability_tau < r.taus[-1]
+    assert r.bias_instability == pytest.approx(b_true, rel=0.05)
+    assert 2.0 <= r.bias_instability_tau <= 200.0
 
 
 def test_certificate_noise_numbers_follow_the_sample_noise(

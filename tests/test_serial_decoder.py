@@ -115,8 +115,10 @@ def test_never_raises_on_arbitrary_bytes(data: bytes, mode: str) -> None:
 
 
 @st.composite
-def _mutated_stream(draw: st.DrawFn) -> tuple[bytes, str, int]:
-    mode = draw(st.sampled_from(["binary", "ascii"]))
+def _mutated_stream(
+    draw: st.DrawFn, modes: tuple[str, ...] = ("binary", "ascii")
+) -> tuple[bytes, str, int]:
+    mode = draw(st.sampled_from(modes))
     n = draw(st.integers(min_value=0, max_value=60))
     seed = draw(st.integers(0, 1000))
     data = bytearray(_stream(n, seed=seed, mode=mode))
@@ -162,16 +164,45 @@ def test_clean_stream_decodes_completely_in_any_chunking(n: int, cuts: list[int]
 
 
 @SETTINGS
-@given(case=_mutated_stream())
+@given(case=_mutated_stream(modes=("binary",)))
 def test_delivered_binary_frames_are_genuine(case: tuple[bytes, str, int]) -> None:
     # bit flips, drops, inserts and duplicates can only remove frames (or repeat sent ones):
     # every delivered binary frame equals the sent frame with the same sequence number
     data, mode, seed = case
-    if mode != "binary":
-        return
+    assert mode == "binary"
     frames, stats = _decode(data, [], mode)
     ref, _ = _decode(_stream(60, seed=seed), [], "binary")
     for s, v in zip(frames.seq.tolist(), frames.values, strict=True):
+        np.testing.assert_array_equal(v, ref.values[s])
+    assert stats["frames"] == len(frames)
+
+
+@SETTINGS
+@given(
+    seed=st.integers(0, 1000),
+    flips=st.dictionaries(
+        st.integers(0, 39), st.tuples(st.floats(0.0, 1.0, exclude_max=True), st.integers(0, 7))
+    ),
+)
+def test_ascii_checksum_rejects_every_single_bit_flip(
+    seed: int, flips: dict[int, tuple[float, int]]
+) -> None:
+    # the XOR checksum sees any one flipped bit of a line (splices of two lines it need not see,
+    # so this property is of flips only): every delivered line is a sent one, every line
+    # without a flip is delivered
+    lines = _stream(40, seed=seed, mode="ascii").splitlines(keepends=True)
+    ref, _ = _decode(b"".join(lines), [], "ascii")
+    assert len(ref) == 40
+    for i, (where, bit) in flips.items():
+        line = bytearray(lines[i])
+        line[int(where * (len(line) - 1))] ^= 1 << bit  # any byte but the newline
+        lines[i] = bytes(line)
+    frames, stats = _decode(b"".join(lines), [], "ascii")
+    got = frames.seq.tolist()
+    assert len(set(got)) == len(got)
+    assert set(range(40)) - set(flips) <= set(got)
+    np.testing.assert_array_equal(np.diff(frames.t_us), 1000 * np.diff(frames.seq))
+    for s, v in zip(got, frames.values, strict=True):
         np.testing.assert_array_equal(v, ref.values[s])
     assert stats["frames"] == len(frames)
 
