@@ -24,6 +24,7 @@ __all__ = [
     "check_columns",
     "check_counts_vs_si",
     "check_finite",
+    "check_numeric",
     "check_rails",
     "check_rate",
     "check_rate_median",
@@ -160,6 +161,26 @@ def check_rate_median(
             "(or the --sample-rate / --time-unit option)"
         )
     return rate
+
+
+def check_numeric(
+    schema: Mapping[str, pl.DataType], *, columns: Mapping[str, str], source: str
+) -> None:
+    """Refuse a time or channel column whose type is not a number (Boolean, date, list ...).
+
+    ``columns`` maps each samples column (``t``, ``gyr_x`` ...) to the file's column that feeds it.
+    Text columns pass here: their values are parsed as numbers later and a value that is not one
+    is refused then; an all-missing (Null) column is refused by :func:`check_finite`.
+    """
+    for target, column in columns.items():
+        dtype = schema.get(column)
+        if dtype is None or dtype.is_numeric() or dtype in (pl.String, pl.Null):
+            continue
+        feeds = "" if target == column else f" (mapped to {target})"
+        raise InputError(
+            f"{source}: column {column!r}{feeds} holds {dtype} values, not numbers; "
+            "write the channel as numbers (or map another column)"
+        )
 
 
 def check_finite(frame: pl.DataFrame, *, columns: Sequence[str], source: str) -> None:

@@ -215,6 +215,9 @@ def finish_samples(
         ``(offset, per_g)`` nominal conversion for raw units (counts, V, duty cycle); m/s^2 and
         g are always checked.
     """
+    checks.check_numeric(
+        frame.schema, columns={c: c for c in ("t", *_CHANNELS, "temp_c")}, source=source
+    )
     frame = frame.select(
         [
             pl.col(c).cast(dtype) if c in frame.columns else pl.lit(None, dtype).alias(c)
@@ -369,7 +372,8 @@ def samples_from_frame(
                 f"{source}: mapping target {key!r} is not a samples column; use "
                 f"{', '.join(targets)}"
             )
-    cols = frame.collect_schema().names() if isinstance(frame, pl.LazyFrame) else frame.columns
+    schema = frame.collect_schema() if isinstance(frame, pl.LazyFrame) else frame.schema
+    cols = schema.names()
     full = {k: mapping.get(k, k) for k in targets}
     required = [full[k] for k in ("t", *_CHANNELS)]
     optional = [full[k] for k in ("temp_c", "step") if k in mapping or full[k] in cols]
@@ -381,6 +385,9 @@ def samples_from_frame(
         source=source,
         allow_extra=allow_extra,
         hint=hint,
+    )
+    checks.check_numeric(
+        schema, columns={k: full[k] for k in ("t", *_CHANNELS, "temp_c")}, source=source
     )
     exprs = [
         _time_expr(full["t"], time_unit=time_unit, sample_rate_hz=sample_rate_hz, source=source)
