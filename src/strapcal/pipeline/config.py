@@ -3,6 +3,13 @@
 Every error is a :class:`~strapcal.errors.ConfigError` whose message is one line
 ``pipeline.yaml:LINE:COL: message`` naming the bad key or value (and, where it helps, the closest
 valid names). Loading changes nothing on disk.
+
+Plugins: loading a pipeline *executes* the files under ``plugins:``, so every command that loads the
+project (``run``, and the read-only ``status``, ``dag`` and ``show`` too) runs them. It must: a
+plugin's stages declare the params, outputs and code that validation and the cache keys are made
+of, and nothing but importing the file yields them. A plugin is therefore project code, like
+pipeline.yaml itself, and only a file inside the project may be one: an absolute path, a ``..``
+component or a symlink leading out of the project is refused before the file is read.
 """
 
 from __future__ import annotations
@@ -110,6 +117,28 @@ def _check_keys(doc: YMap, allowed: tuple[str, ...], where: str) -> None:
 
 # --------------------------------------------------------------------------------------- plugins
 _PLUGIN_PREFIX = "_strapcal_plugin_"
+
+
+def _plugin_path(root: Path, p: str, i: int, mark: Mark) -> Path:
+    """The resolved path of ``plugins[i]``: a file inside the project ``root``, or a located error.
+
+    A plugin is project code: an absolute path, a ``..`` component or a symlink that leads out of
+    the project is refused before anything is read, since loading the pipeline executes the file.
+    """
+    fix = "copy the file into the project and name it relative to pipeline.yaml"
+    given = Path(p)
+    if given.is_absolute():
+        raise _err(
+            mark, f"plugins[{i}] = {p!r} is an absolute path; plugins are project files: {fix}"
+        )
+    if ".." in given.parts:
+        raise _err(mark, f"plugins[{i}] = {p!r} leaves the project ('..'); {fix}")
+    ppath = (root / given).resolve()
+    if not ppath.is_relative_to(root):
+        raise _err(mark, f"plugins[{i}] = {p!r} is a link to {ppath}, outside the project; {fix}")
+    if not ppath.is_file():
+        raise _err(mark, f"plugins[{i}]: file {p!r} not found in {root}")
+    return ppath
 
 
 def load_plugin(path: Path) -> types.ModuleType:
@@ -548,7 +577,10 @@ def _topo(graph: Mapping[str, tuple[str, ...]]) -> tuple[str, ...]:
 
 
 def load_pipeline(root: Path | str) -> Pipeline:
-    """Load and validate ``root/pipeline.yaml`` (importing its plugins).
+    """Load and validate ``root/pipeline.yaml``, importing (executing) its plugins.
+
+    Plugins must be files inside ``root``; see the module docstring for why status, dag and show
+    execute them too.
 
     Raises
     ------
@@ -602,9 +634,7 @@ def load_pipeline(root: Path | str) -> Pipeline:
         pm = mark_of(plugins, i)
         if not isinstance(p, str) or not p.endswith(".py"):
             raise _err(pm, f"plugins[{i}] = {p!r} must be a .py file relative to the project")
-        ppath = (root / p).resolve()
-        if not ppath.is_file():
-            raise _err(pm, f"plugins[{i}]: file {p!r} not found in {root}")
+        ppath = _plugin_path(root, p, i, pm)
         try:
             load_plugin(ppath)
         except ConfigError:
