@@ -8,6 +8,7 @@ Boolean (it used to pass ingest and fail much later as "no accepted static segme
 from __future__ import annotations
 
 import datetime
+import io
 from pathlib import Path
 
 import numpy as np
@@ -177,3 +178,24 @@ def test_frames_of_the_log_readers_are_checked_too() -> None:
             raw_units={"acc": "m/s^2", "gyr": "deg/s"},
             time_from_index=False,
         )
+
+
+def test_run_refuses_a_boolean_channel_in_a_dataset(tmp_path: Path) -> None:
+    """A samples.parquet written by hand with a Boolean gyro channel fails the ingest stage with a
+    one-line reason naming the file and column, instead of failing later as "no accepted static
+    segment"."""
+    from strapcal.ingest.session import read_samples_parquet
+
+    frame = pl.DataFrame(
+        {
+            "t": [0.0, 0.01],
+            **{f"acc_{a}": [0.0, 0.0] for a in "xyz"},
+            "gyr_x": [True, False],
+            "gyr_y": [0.0, 0.0],
+            "gyr_z": [0.0, 0.0],
+        }
+    )
+    buf = io.BytesIO()
+    frame.write_parquet(buf)
+    with pytest.raises(InputError, match=r"^u/s/samples\.parquet: column 'gyr_x' holds Boolean"):
+        read_samples_parquet(buf.getvalue(), source="u/s/samples.parquet")

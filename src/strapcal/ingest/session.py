@@ -150,6 +150,8 @@ def read_samples_parquet(data: bytes, *, source: str) -> pl.DataFrame:
             f"{source}: not a readable Parquet file (truncated or corrupt?): {first}"
         ) from None
     checks.check_columns(frame.columns, required=("t", *ACC, *GYR), source=source, allow_extra=True)
+    present = [c for c in ("t", *ACC, *GYR, "temp_c") if c in frame.columns]
+    checks.check_numeric(frame.schema, columns={c: c for c in present}, source=source)
     try:
         return frame.select(
             [
