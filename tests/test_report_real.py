@@ -47,8 +47,11 @@ def test_allan_deviation_of_a_real_static_pose_matches_its_definition(
     for k in range(4):
         m = 2**k
         assert r.adev[k] == pytest.approx(_oadev_direct(y, m), rel=1e-9)
-    # the random walk read off the curve is sigma(tau) sqrt(tau) on the white-noise part
-    assert r.random_walk / 60.0 == pytest.approx(r.adev[0] * np.sqrt(r.taus[0]), rel=0.35)
+    # the random walk read off the curve is sigma(tau) sqrt(tau) on the white-noise part, which
+    # on this sensor starts at 2 samples (successive samples anticorrelate: at tau0 the curve
+    # lies 15-35 % below the line); within the estimate's scatter over 2..16 samples
+    line = [_oadev_direct(y, m) * np.sqrt(m / RATE) for m in (2, 4, 8, 16)]
+    np.testing.assert_allclose(line, r.random_walk / 60.0, rtol=0.12)
 
 
 def test_certificate_of_the_real_recording_without_fits(

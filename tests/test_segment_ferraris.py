@@ -85,7 +85,11 @@ def test_six_static_poses_contain_the_annotations_and_end_at_the_motion(recordin
 
 
 def test_three_rotations_found_with_their_angle(recording) -> None:
-    _, sections, seg = recording
+    samples, sections, seg = recording
+    gyr = samples.select([f"gyr_{a}" for a in "xyz"]).to_numpy()
+    # independent of the detector: the gyro's rest rate (mean over the annotated static poses)
+    # taken off, integrated over the annotated section of the turn (which starts and ends at rest)
+    rest = np.mean([gyr[sections[p]["start"] : sections[p]["end"]].mean(axis=0) for p in POSES], 0)
     rots = seg.filter((pl.col("kind") == "rotation") & pl.col("rejected").is_null())
     assert rots["label"].to_list() == ROTATIONS
     for row in rots.iter_rows(named=True):
@@ -93,7 +97,11 @@ def test_three_rotations_found_with_their_angle(recording) -> None:
         overlap = min(a1, row["i_end"]) - max(a0, row["i_start"])
         assert overlap >= 0.9 * (a1 - a0)
         assert row["rot_axis"] == row["label"][0]
-        assert row["rot_angle_deg"] == pytest.approx(-360.0, abs=15.0)
+        turned = (gyr[a0:a1] - rest).sum(axis=0) / FS
+        got = [row[f"rot_angle_{a}_deg"] for a in "xyz"]
+        np.testing.assert_allclose(got, turned, atol=0.5)  # 0.5 deg: 0.14 % of the turn
+        assert row["rot_angle_deg"] == got["xyz".index(row["rot_axis"])]
+        assert abs(row["rot_angle_deg"] + 360.0) < 15.0  # the nominal gyro is a few % off
         assert row["cmd_angle_deg"] == -360.0
     # the other motions are the turns between poses, and stay unmatched
     others = seg.filter((pl.col("kind") == "rotation") & pl.col("rejected").is_not_null())
