@@ -51,6 +51,7 @@ from strapcal.pipeline.store import STATE_DIR, atomic_write_bytes
 __all__ = [
     "LOCK_FILE",
     "LOCK_SCHEMA",
+    "check_lock",
     "compact",
     "dump_lock",
     "expand",
@@ -63,6 +64,9 @@ __all__ = [
 
 LOCK_FILE = "pipeline.lock"
 LOCK_SCHEMA = 3  # 2: key_extra recorded as its sha256; 3: per-stage parts stored once (profiles)
+
+#: Lock schemas this version reads (1 and 2 wrote every entry out in full).
+KNOWN_SCHEMAS = frozenset(range(1, LOCK_SCHEMA + 1))
 
 #: Entry fields stored in the entry's profile.
 PROFILE_FIELDS = ("stage", "params", "code")
@@ -161,6 +165,12 @@ def read_lock_text(text: str, *, source: str = LOCK_FILE) -> dict[str, Any]:
         return {"schema": LOCK_SCHEMA, "instances": {}}
     if not isinstance(doc, dict) or not isinstance(doc.get("instances", {}), dict):
         raise ConfigError(f"{source}: not a strapcal lock file (no 'instances' mapping)")
+    schema = doc.get("schema", LOCK_SCHEMA)
+    if isinstance(schema, bool) or schema not in KNOWN_SCHEMAS:
+        raise ConfigError(
+            f"{source}: schema {schema!r} is not a lock schema this strapcal reads "
+            f"({min(KNOWN_SCHEMAS)}-{LOCK_SCHEMA}; written by another strapcal version?)"
+        )
     doc.setdefault("instances", {})
     return expand(doc, source=source)
 
@@ -212,6 +222,22 @@ def lock_is_current(root: Path) -> bool:
         return False
     m = re.match(rb'\{"stat":\[(\d+),(\d+),(\d+)\],"doc":', head)
     return m is not None and [int(g) for g in m.groups()] == sig
+
+
+def check_lock(root: Path) -> None:
+    """Refuse (:class:`ConfigError`) a pipeline.lock this version cannot read, before a run
+    would overwrite it: an unknown schema, or a file that is not a lock.
+
+    The lock the driver last wrote (:func:`lock_is_current`) is known good and is not parsed,
+    so a no-op run pays one stat and a 256-byte read for this check.
+    """
+    if not (root / LOCK_FILE).exists() or lock_is_current(root):
+        return
+    try:
+        text = (root / LOCK_FILE).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{LOCK_FILE}: not a valid lock file (not UTF-8 text)") from None
+    read_lock_text(text)
 
 
 def write_lock_text(root: Path, text: str, *, doc: Mapping[str, Any] | None = None) -> None:

@@ -41,6 +41,7 @@ from strapcal.pipeline.keys import (
 from strapcal.pipeline.lockfile import (
     LOCK_FILE,
     LOCK_SCHEMA,
+    check_lock,
     compact,
     dump_lock,
     profile_id,
@@ -417,13 +418,18 @@ class _Resolver:
             self.stat.remember(rel, digest)
         return ObjectRef(digest, rel, len(data))
 
-    def valid_outputs(self, record: Mapping[str, Any]) -> dict[str, ObjectRef] | None:
-        """The record's outputs if every object is present and intact (corrupt ones are removed)."""
+    def valid_outputs(
+        self, record: Mapping[str, Any], *, verify: bool = False
+    ) -> dict[str, ObjectRef] | None:
+        """The record's outputs if every object is present and intact (corrupt ones are removed).
+
+        ``verify`` rehashes every object instead of trusting the stat cache.
+        """
         refs = {}
         ok = True
         for name, o in record["outputs"].items():
             ref = ObjectRef(o["hash"], o["path"], int(o["size"]))
-            digest = self.stat.hash(ref.path)
+            digest = self.stat.hash(ref.path, verify=verify)
             if digest != ref.hash:
                 ok = False
                 if digest is not None:  # corrupted: never trusted, removed, recomputed
@@ -648,16 +654,29 @@ def _lock_doc(
     lock_old: Callable[[], Mapping[str, Any]],
     instances: Mapping[str, Instance],
     new_entries: Mapping[str, Any],
-    dropped: set[str],
+    *,
+    complete: bool,
 ) -> dict[str, Any]:
-    missing = any(iid not in new_entries for iid in instances)
+    """The lock after a run: the new entry of every instance that succeeded (ran or cached),
+    the previous entry of every other one.
+
+    An instance that failed, was skipped or was not selected produced nothing on disk, so its
+    previous entry still describes its objects in stages/ and its published copies: the lock is
+    only ever rewritten for what succeeded. Entries of instances no longer in the pipeline are
+    removed only by a run that did not fail (``complete``), so a failed run changes no entry it
+    did not replace.
+    """
+    missing = not complete or any(iid not in new_entries for iid in instances)
     old = (lock_old().get("instances", {}) or {}) if missing else {}
     entries = {}
     for iid in instances:
         if iid in new_entries:
             entries[iid] = new_entries[iid]
-        elif iid in old and iid not in dropped:
+        elif iid in old:
             entries[iid] = old[iid]
+    if not complete:
+        for iid, entry in old.items():
+            entries.setdefault(iid, entry)
     return {
         "schema": LOCK_SCHEMA,
         "key_scheme": KEY_SCHEME,
@@ -682,9 +701,11 @@ def run_pipeline(
 ) -> RunReport:
     """Bring the selected instances up to date; see :func:`strapcal.api.run`."""
     t_start = time.perf_counter()
+    targets = list(targets)
     instances = build_instances(pipe)
     order, chosen = select(pipe, instances, targets)
     forced = chosen if force else set()
+    verified = chosen if targets else set()
     report = RunReport(dry_run=dry_run)
     root = pipe.root
     if dry_run:
@@ -705,7 +726,9 @@ def run_pipeline(
             res = resolver.resolve(iid, outputs)
             # read-only check: a dry run never removes a corrupted object
             refs = (
-                _readonly_valid(resolver, res.record) if res.record and iid not in forced else None
+                _readonly_valid(resolver, res.record, verify=iid in verified)
+                if res.record and iid not in forced
+                else None
             )
             if refs is not None:
                 outputs[iid] = refs
@@ -722,6 +745,7 @@ def run_pipeline(
         return report
 
     with project_lock(root):
+        check_lock(root)  # a lock this version cannot read is refused, never overwritten
         # A run that was killed leaves its marker behind, and maybe half-written temp files
         # (never trusted: objects are named by their hash). Clean those up before starting.
         marker = root / STATE_DIR / RUN_MARKER
@@ -736,7 +760,6 @@ def run_pipeline(
         outputs = {}
         metrics_of: dict[str, dict[str, float]] = {}
         new_entries: dict[str, Any] = {}
-        dropped: set[str] = set()
         considered = set(order)
         waiting = {iid: {u for u in instances[iid].upstream if u in considered} for iid in order}
         ready = deque(iid for iid in order if not waiting[iid])
@@ -785,7 +808,6 @@ def run_pipeline(
                         ready.append(d)
                     continue
                 report.skipped.append(d)
-                dropped.add(d)
                 waiting.pop(d)
                 progress.advance(instances[d].decl.name)
                 stack.extend((dd, d) for dd in instances[d].downstream)
@@ -804,7 +826,8 @@ def run_pipeline(
                         res = resolver.resolve(iid, outputs, failed_up.get(iid))
                         refs = None
                         if res.record is not None and iid not in forced:
-                            refs = resolver.valid_outputs(res.record)
+                            # a target the user named is verified byte for byte
+                            refs = resolver.valid_outputs(res.record, verify=iid in verified)
                         if refs is not None and res.record is not None:
                             outputs[iid] = refs
                             metrics_of[iid] = dict(res.record.get("metrics", {}))
@@ -898,6 +921,7 @@ def run_pipeline(
                                 for up in instances[iid].upstream:
                                     if any(r.path == rel for r in outputs.get(up, {}).values()):
                                         outputs.pop(up, None)
+                                        new_entries.pop(up, None)
                                         report.cached = [c for c in report.cached if c != up]
                                         waiting[up] = set()
                                         waiting[iid].add(up)
@@ -905,7 +929,6 @@ def run_pipeline(
                                         ready.append(up)
                         else:
                             report.failed[iid] = result.error
-                            dropped.add(iid)
                             waiting.pop(iid, None)
                             progress.advance(instances[iid].decl.name)
                             skip_downstream(iid, result.error)
@@ -929,8 +952,11 @@ def run_pipeline(
                         )
                     except (OSError, ConfigError) as exc:
                         report.failed.setdefault(iid, f"publish failed: {exc}")
+                        new_entries.pop(iid, None)  # its published copies are not its outputs
             report.incomplete = _certificate_gaps(root, instances, outputs)
-            lock_doc = _lock_doc(lambda: read_lock(root), instances, new_entries, dropped)
+            lock_doc = _lock_doc(
+                lambda: read_lock(root), instances, new_entries, complete=not report.failed
+            )
             report.lock_written = _write_lock(root, resolver.stat, lock_doc)
             resolver.records.save(e["key"] for e in lock_doc["instances"].values())
             fps = export_fingerprints()
@@ -999,9 +1025,15 @@ class InstanceStatus:
 
 
 def status_pipeline(pipe: Pipeline, *, targets: Iterable[str] = ()) -> list[InstanceStatus]:
-    """Per instance: up to date (cached outputs for the current key) or stale, and why."""
+    """Per instance: up to date (cached outputs for the current key) or stale, and why.
+
+    The objects of the targets, when some are named, are rehashed: one whose bytes no longer
+    match is reported stale as corrupt.
+    """
+    targets = list(targets)
     instances = build_instances(pipe)
-    order, _ = select(pipe, instances, targets)
+    order, chosen = select(pipe, instances, targets)
+    verified = chosen if targets else set()
     stat = StatCache(pipe.root)
     lock = read_lock(pipe.root)
     resolver = _Resolver(pipe, instances, stat)
@@ -1041,8 +1073,9 @@ def status_pipeline(pipe: Pipeline, *, targets: Iterable[str] = ()) -> list[Inst
             continue
         res = resolver.resolve(iid, outputs)
         refs = None
+        corrupt: list[str] = []
         if res.record is not None:
-            refs = _readonly_valid(resolver, res.record)
+            refs = _readonly_valid(resolver, res.record, verify=iid in verified, corrupt=corrupt)
         if refs is not None:
             outputs[iid] = refs
             if entry is not None and entry.get("key") != res.key:
@@ -1055,18 +1088,32 @@ def status_pipeline(pipe: Pipeline, *, targets: Iterable[str] = ()) -> list[Inst
                 out.append(InstanceStatus(iid, "up to date"))
             continue
         stale.add(iid)
-        reasons = why_changed(res.components, entry, lock)
+        reasons = [
+            f"output {rel} is corrupt (its bytes no longer match its hash)" for rel in corrupt
+        ]
+        reasons += why_changed(res.components, entry, lock)
         if not reasons:
             reasons = ["outputs missing from the cache (or corrupted)"]
         out.append(InstanceStatus(iid, "stale", tuple(reasons)))
     return out
 
 
-def _readonly_valid(resolver: _Resolver, record: Mapping[str, Any]) -> dict[str, ObjectRef] | None:
+def _readonly_valid(
+    resolver: _Resolver,
+    record: Mapping[str, Any],
+    *,
+    verify: bool = False,
+    corrupt: list[str] | None = None,
+) -> dict[str, ObjectRef] | None:
+    """The record's outputs if all are intact (nothing removed); ``verify`` rehashes them, and
+    the paths of objects present with other bytes are appended to ``corrupt``."""
     refs = {}
     for name, o in record["outputs"].items():
         ref = ObjectRef(o["hash"], o["path"], int(o["size"]))
-        if resolver.stat.hash(ref.path) != ref.hash:
+        digest = resolver.stat.hash(ref.path, verify=verify)
+        if digest != ref.hash:
+            if digest is not None and corrupt is not None:
+                corrupt.append(ref.path)
             return None
         refs[name] = ref
     return refs

@@ -261,19 +261,26 @@ class StatCache:
         except (FileNotFoundError, ValueError):
             self.extra = {}
 
-    def hash(self, relpath: str, *, st: os.stat_result | None = None) -> str | None:
-        """Hash of the file ``relpath`` (cached by stat), or ``None`` when it does not exist."""
+    def hash(
+        self, relpath: str, *, st: os.stat_result | None = None, verify: bool = False
+    ) -> str | None:
+        """Hash of the file ``relpath`` (cached by stat), or ``None`` when it does not exist.
+
+        ``verify`` hashes the bytes even when the stat matches (a flipped bit keeps size, mtime
+        and inode), for what the user named explicitly.
+        """
         try:
             st = st or os.stat(os.path.join(self._root_s, relpath))
         except FileNotFoundError:
             return None
         sig = [st.st_size, st.st_mtime_ns, st.st_ino]
         entry = self.entries.get(relpath)
-        if entry is not None and entry[:3] == sig:
+        if entry is not None and entry[:3] == sig and not verify:
             return str(entry[3])
         digest = sha256_file(self.root / relpath)
-        self.entries[relpath] = [*sig, digest]
-        self.dirty = True
+        if entry != [*sig, digest]:
+            self.entries[relpath] = [*sig, digest]
+            self.dirty = True
         return digest
 
     def remember(self, relpath: str, digest: str) -> None:
