@@ -66,8 +66,11 @@ def test_huber_ignores_one_bumped_pose() -> None:
     box = fit_acc_convex(f_o=bumped, g_local=G, sigma=2e-3, fixed=SNL)
     hub = fit_acc_convex(f_o=bumped, g_local=G, sigma=2e-3, fixed=SNL, variant="huber")
     se = clean.se[:9]
-    assert np.max(np.abs(box.params[:9] - clean.params[:9]) / se) > 5
-    assert np.max(np.abs(hub.params[:9] - clean.params[:9]) / se) < 1.5
+    assert np.max(np.abs(box.params[:9] - clean.params[:9]) / se) > 30
+    # a gross outlier (beyond reject_sigma) gets zero weight: the fit is the one without the
+    # pose, to the solver's tolerance (bounded Huber influence alone would leave about 1 se)
+    assert np.max(np.abs(hub.params[:9] - clean.params[:9]) / se) < 1e-6
+    np.testing.assert_allclose(hub.se[:9], se, rtol=1e-6)
     assert np.flatnonzero(hub.outliers).tolist() == [7]
 
 

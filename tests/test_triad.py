@@ -70,10 +70,18 @@ def test_six_poses_report_angles_and_bias_nonlinearity_confounding():
         assert not fit.observable[f"b_{ax}"] and not fit.observable[f"S_nl_{ax}"]
         assert fit.observable[f"dS_{ax}"]
         assert any(f"b_{ax} and S_nl_{ax} are confounded" in n for n in fit.notes)
-    # the determined combination b + g^2 S_nl matches the truth within its standard error
+    # the determined combination: the two z poses read f_o = +-g (1 + dS_z) - b_z - S_nl_z f_o^2,
+    # which fixes b_z + S_nl_z mean(f_o^2); the label's g^2 is that mean to first order only
+    # (it differs by 2 dS_z g^2 S_nl_z = 2e-3 here, 3 standard errors)
     combos = {label.split(" + ")[0]: (v, se) for label, v, se in fit.combinations}
     v, se = combos["b_z"]
-    assert v == pytest.approx(P_ACC[5] + G**2 * P_ACC[11], abs=5 * se + 2e-3)
+    f_z = acc_inverse(P_ACC, G * SIX[4:6])[:, 2]  # the noise-free z outputs of the z poses
+    assert v == pytest.approx(P_ACC[5] + np.mean(f_z**2) * P_ACC[11], abs=3 * se)
+    # without the nonlinearity every combination is the bias itself, exactly
+    p_lin = np.r_[P_ACC[:9], 0.0, 0.0, 0.0]
+    f_lin, s_lin = _acc_segments(p_lin, SIX, 1e-3)
+    lin = fit_acc_triad(f_lin, sigma=s_lin, g_local=G)
+    np.testing.assert_allclose([v for _, v, _ in lin.combinations], p_lin[3:6], atol=1e-10)
     with pytest.raises(FitError, match="cannot determine"):
         fit_acc_triad(f_o, sigma=s, g_local=G, unobservable="raise")
 
