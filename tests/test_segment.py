@@ -278,7 +278,7 @@ def test_saturated_only_rows_all_rejected_with_reason() -> None:
     st = res.segments.filter(pl.col("kind") == "static")
     assert st.height >= 6
     assert set(st["rejected"].to_list()) == {"saturated"}
-    with pytest.raises(FitError, match=r"6 segments rejected|segments rejected"):
+    with pytest.raises(FitError, match=rf"\b{st.height} segments rejected"):
         fit_axes(
             res.segments.filter(pl.col("kind") == "static"),
             sensor="acc",
