@@ -47,11 +47,12 @@ class InlineExecutor(Executor):
 
 
 @contextlib.contextmanager
-def _worker_env() -> Iterator[None]:
-    """:data:`WORKER_THREAD_ENV` in the environment while worker processes start (a user's own
-    settings win); the driver's environment is restored afterwards."""
-    added = [name for name in WORKER_THREAD_ENV if name not in os.environ]
-    os.environ.update({name: WORKER_THREAD_ENV[name] for name in added})
+def _worker_env(extra: dict[str, str] | None = None) -> Iterator[None]:
+    """:data:`WORKER_THREAD_ENV` (and ``extra``) in the environment while worker processes start
+    (a user's own settings win); the driver's environment is restored afterwards."""
+    wanted = {**WORKER_THREAD_ENV, **(extra or {})}
+    added = [name for name in wanted if name not in os.environ]
+    os.environ.update({name: wanted[name] for name in added})
     try:
         yield
     finally:
@@ -75,11 +76,19 @@ def open_executor(
         # per worker) and inherit nothing but what we pass.
         from multiprocessing import forkserver
 
+        # No orphans: the server dies with the driver (it reads DRIVER_PID_ENV when it imports
+        # the worker module) and each worker with the server (die_with_server), so a kill -9 of
+        # the driver ends them all; the resource tracker then sees its pipe close and exits too.
+        from strapcal.pipeline.worker import DRIVER_PID_ENV, die_with_server
+
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["polars", "strapcal.pipeline.worker"])
-        with _worker_env():  # the server imports polars and numpy afresh, reading these
+        # the server imports polars and numpy afresh, reading these
+        with _worker_env({DRIVER_PID_ENV: str(os.getpid())}):
             forkserver.ensure_running()
-        pool = ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx)
+        pool = ProcessPoolExecutor(
+            max_workers=max(1, jobs), mp_context=ctx, initializer=die_with_server
+        )
         try:
             yield pool
         finally:

@@ -3,19 +3,81 @@
 Only a small :class:`TaskSpec` (names, params as plain data, object paths and hashes) goes to the
 worker and only a :class:`TaskResult` (hashes, sizes, metrics, error text) comes back; frames never
 cross a process boundary. Workers write objects (atomically, content-addressed) and nothing else.
+
+Worker processes and the forkserver die with the run that started them (:func:`die_with_parent`):
+a ``kill -9`` of the driver leaves nothing behind.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import resource
+import signal
+import sys
 import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["TaskResult", "TaskSpec", "execute_task"]
+__all__ = [
+    "DRIVER_PID_ENV",
+    "SERVER_PID_ENV",
+    "TaskResult",
+    "TaskSpec",
+    "die_with_parent",
+    "die_with_server",
+    "execute_task",
+]
+
+#: Set by the driver, only while it starts the forkserver, to its own pid: the forkserver (which
+#: imports this module as a preload) then dies with the driver. Read and removed by the server.
+DRIVER_PID_ENV = "STRAPCAL_DRIVER_PID"
+#: Set by the forkserver to its own pid; the workers it forks check that they are still its children.
+SERVER_PID_ENV = "STRAPCAL_FORKSERVER_PID"
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent(parent: int | None = None) -> bool:
+    """Have the kernel SIGKILL this process when its parent exits (``prctl(PR_SET_PDEATHSIG)``).
+
+    ``parent``: the pid the parent must still have once the request is in force; if it is already
+    gone (the process was re-parented in between), this process exits at once. Linux only: elsewhere,
+    or if the call fails, nothing happens and ``False`` is returned. Costs one system call.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        ok = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+    if ok and parent is not None and os.getppid() != parent:
+        os._exit(1)
+    return ok
+
+
+def die_with_server() -> None:
+    """Initializer of the process pool's workers: exit with the forkserver that forked them (which
+    itself exits with the driver)."""
+    server = os.environ.get(SERVER_PID_ENV, "")
+    die_with_parent(int(server) if server.isdigit() else None)
+
+
+def _guard_forkserver() -> None:
+    """In the forkserver the driver started (its parent is the pid in :data:`DRIVER_PID_ENV`): die
+    with the driver, and tell the workers forked from here who their parent is. Anywhere else (the
+    driver itself, a worker, a plain import): nothing."""
+    driver = os.environ.get(DRIVER_PID_ENV, "")
+    if not driver.isdigit() or int(driver) != os.getppid():
+        return
+    del os.environ[DRIVER_PID_ENV]
+    if die_with_parent(int(driver)):
+        os.environ[SERVER_PID_ENV] = str(os.getpid())
+
+
+_guard_forkserver()
 
 
 @dataclass(frozen=True)
