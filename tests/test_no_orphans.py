@@ -150,3 +150,44 @@ def test_kill_9_of_the_driver_ends_the_dask_local_cluster(tmp_path: Path) -> Non
 
     left = _kill_driver_and_wait(tmp_path, "dask", busy)
     assert left == [], "left alive 5 s after kill -9 of the driver:\n" + "\n".join(left)
+
+
+PDEATHSIG = """\
+import ctypes, os, sys
+from strapcal.pipeline.worker import die_with_parent
+parent = {parent}
+if parent is not None:
+    die_with_parent(parent)
+sig = ctypes.c_int(-1)
+ctypes.CDLL(None).prctl(2, ctypes.byref(sig), 0, 0, 0)  # PR_GET_PDEATHSIG
+print(sig.value, os.environ.get("STRAPCAL_DRIVER_PID"))
+"""
+
+
+def _pdeathsig(parent: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    code = PDEATHSIG.format(parent=parent)
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def test_parent_death_signal_is_set_and_a_lost_parent_means_exit() -> None:
+    here = _pdeathsig("os.getppid()")
+    assert (here.returncode, here.stdout.split()[0]) == (0, str(int(signal.SIGKILL))), here.stderr
+    # the parent the process should have is not its parent any more: it must not run on
+    gone = _pdeathsig("os.getppid() + 100000")
+    assert (gone.returncode, gone.stdout) == (1, ""), gone.stderr
+
+
+def test_only_the_process_started_by_the_named_driver_ties_itself_to_it() -> None:
+    # what the forkserver does on import: its parent is the driver named in the environment
+    me = str(os.getpid())
+    server = _pdeathsig("None", env={"STRAPCAL_DRIVER_PID": me})
+    assert server.returncode == 0 and server.stdout.split() == ["9", "None"], server.stderr
+    # anywhere else (a driver importing the module, whose parent is not the named pid): nothing
+    other = str(os.getpid() + 1)
+    res = _pdeathsig("None", env={"STRAPCAL_DRIVER_PID": other})
+    assert res.returncode == 0 and res.stdout.split() == ["0", other], res.stderr
