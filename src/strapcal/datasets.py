@@ -76,6 +76,7 @@ import yaml
 
 from strapcal.errors import ConfigError
 from strapcal.sensors import ACC_UNITS, GYR_UNITS, SENSOR_MODELS, SensorModel, is_model_file
+from strapcal.yamlsafe import safe_load
 
 __all__ = [
     "ACC_UNITS",
@@ -347,7 +348,7 @@ def parse_session_yaml(
                 f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})"
             ) from None
     try:
-        doc = yaml.safe_load(text)
+        doc = safe_load(text, source=str(source))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""

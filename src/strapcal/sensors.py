@@ -78,6 +78,7 @@ import yaml
 
 from strapcal.errors import ConfigError
 from strapcal.models import G0
+from strapcal.yamlsafe import safe_load
 
 if TYPE_CHECKING:
     from strapcal.calibration.conversion import Conversion
@@ -477,7 +478,7 @@ def _parse(text: str | bytes, *, source: str, shipped_names: bool) -> SensorMode
                 f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})"
             ) from None
     try:
-        raw = yaml.safe_load(text)
+        raw = safe_load(text, source=str(source))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""

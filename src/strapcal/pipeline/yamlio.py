@@ -7,6 +7,9 @@ serialise to canonical JSON for the cache keys.
 
 Mappings load as :class:`YMap` and lists as :class:`YList`; both are ordinary ``dict``/``list``
 subclasses carrying the 1-based ``(line, column)`` of the node itself, of each key and of each value.
+
+Aliases that would expand the document too far, or that refer to themselves, are refused before
+anything is built (:func:`strapcal.yamlsafe.check_aliases`).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any
 import yaml
 
 from strapcal.errors import ConfigError
+from strapcal.yamlsafe import check_aliases
 
 __all__ = ["Mark", "YList", "YMap", "load_yaml", "mark_of"]
 
@@ -128,7 +132,11 @@ def load_yaml(text: str, *, filename: str) -> Any:
     """
     loader = _Loader(text, filename)
     try:
-        return loader.get_single_data()
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        check_aliases(node, source=filename)
+        return loader.construct_document(node)
     except ConfigError:
         raise
     except yaml.MarkedYAMLError as exc:

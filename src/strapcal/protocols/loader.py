@@ -87,6 +87,7 @@ import yaml
 from strapcal.datasets import validate_id
 from strapcal.errors import ConfigError
 from strapcal.protocols.model import Protocol, Step, Vec3
+from strapcal.yamlsafe import safe_load
 
 __all__ = [
     "PROTOCOL_KEYS",
@@ -576,7 +577,7 @@ def parse(yaml_text: str, *, source: str) -> Protocol:
     [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
     """
     try:
-        doc = yaml.load(yaml_text, Loader=_LOADER)  # a safe loader (see _LOADER)
+        doc = safe_load(yaml_text, source=str(source), loader=_LOADER)  # refuses alias bombs
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
