@@ -79,12 +79,39 @@ def plain_text(text: str) -> str:
     return _RST_ROLE.sub(r"\1", _RST_LITERAL.sub(r"\1", text))
 
 
-def one_line(text: str) -> str:
-    """The first non-empty line of ``text`` (collapsed whitespace), for an ``error:`` line."""
-    for line in str(text).splitlines():
-        if line.strip():
-            return " ".join(line.split())
-    return ""
+#: Longest message :func:`one_line` returns; a longer one keeps its start (the location) and end.
+MAX_MESSAGE_CHARS = 300
+
+
+def one_line(text: str, *, limit: int = MAX_MESSAGE_CHARS) -> str:
+    """The first non-empty line of ``text`` (collapsed whitespace), for an ``error:`` line.
+
+    A line longer than ``limit`` characters keeps its start (the file, field or value it names)
+    and its end (what to do about it), joined by ``" [...] "``:
+
+    >>> one_line("f.yaml:3:1: unknown key " + "x" * 1000 + "; remove it", limit=60)
+    'f.yaml:3:1: unknown key xxxxxxxxxxx [...] xxxxxxx; remove it'
+    """
+    text = str(text)
+    start = 0
+    while True:  # the first non-blank line, without splitting a huge text into all its lines
+        end = text.find("\n", start)
+        line = text[start:] if end < 0 else text[start:end]
+        if line.strip() or end < 0:
+            break
+        start = end + 1
+    if len(line) > 4 * limit:  # collapse only the parts that can be kept
+        line = line[: 2 * limit] + " " + line[-2 * limit :]
+        long = True
+    else:
+        long = False
+    line = " ".join(line.split())
+    if len(line) <= limit and not long:
+        return line
+    marker = " [...] "
+    keep = max(limit - len(marker), 0)
+    head = keep * 2 // 3
+    return line[:head].rstrip() + marker + line[len(line) - (keep - head) :].lstrip()
 
 
 def fail(message: str, *, code: int = 2) -> NoReturn:
@@ -233,10 +260,19 @@ class StrapcalGroup(TyperGroup):
                 )
                 if repr(value) not in msg:
                     msg += f" (got {value!r})"
-            print(f"error: {path}: {msg} (see '{path} --help')", file=sys.stderr)
+            line = f"{path}: {msg} (see '{path} --help')"
+            print(f"error: {one_line(line)}", file=sys.stderr)
             sys.exit(exc.exit_code)
         except OSError as exc:
-            print(f"error: {os_error(exc)}", file=sys.stderr)
+            print(f"error: {one_line(os_error(exc))}", file=sys.stderr)
+            sys.exit(1)
+        except MemoryError as exc:
+            detail = f" ({one_line(str(exc), limit=120)})" if str(exc) else ""
+            print(
+                f"error: out of memory{detail}; the input asks for more than this machine holds: "
+                "check its sizes, sample rates, durations and counts",
+                file=sys.stderr,
+            )
             sys.exit(1)
         except Exception as exc:
             from strapcal.errors import FitError, StrapcalError
