@@ -28,15 +28,18 @@ def _load_protocol(name: str) -> Any:
 
 
 def _parse_temperatures(text: str | None) -> list[float]:
+    from strapcal.sim.session import check_temperature
+
     if not text:
         return []
     out: list[float] = []
     for part in text.split(","):
         part = part.strip()
         try:
-            out.append(float(part))
+            value = float(part)
         except ValueError:
             fail(f"--temperatures: {part!r} is not a number (give e.g. 10,25,40)")
+        out.append(check_temperature(value, what="--temperatures"))
     if len(set(out)) != len(out):
         fail(f"--temperatures: {text!r} repeats a value")
     return out
@@ -100,7 +103,9 @@ def simulate_cmd(
         simulate_fleet,
         unit_ids,
     )
+    from strapcal.sim.fleet import MAX_REPEATS, MAX_UNITS
     from strapcal.sim.io import write_session
+    from strapcal.sim.session import MAX_MOUNT_ERROR_DEG, check_sample_rate
 
     try:
         preset_obj = get_preset(preset)
@@ -108,14 +113,17 @@ def simulate_cmd(
         if len(set(names)) != len(names):
             fail(f"--protocol lists a protocol twice: {names}")
         protos = [_load_protocol(n) for n in names]
-        if units < 1:
-            fail(f"--units must be >= 1, got {units}")
-        if sessions < 1:
-            fail(f"--sessions must be >= 1, got {sessions}")
-        if sample_rate is not None and not (math.isfinite(sample_rate) and sample_rate > 0):
-            fail(f"--sample-rate must be a positive number of Hz, got {sample_rate}")
-        if not (math.isfinite(mount_error) and mount_error >= 0):
-            fail(f"--mount-error must be a non-negative number of degrees, got {mount_error}")
+        if not 1 <= units <= MAX_UNITS:
+            fail(f"--units must be in [1, {MAX_UNITS}], got {units}")
+        if not 1 <= sessions <= MAX_REPEATS:
+            fail(f"--sessions must be in [1, {MAX_REPEATS}], got {sessions}")
+        if sample_rate is not None:
+            check_sample_rate(sample_rate, what="--sample-rate")
+        if not (math.isfinite(mount_error) and 0 <= mount_error <= MAX_MOUNT_ERROR_DEG):
+            fail(
+                f"--mount-error must be a number of degrees in [0, {MAX_MOUNT_ERROR_DEG:g}], "
+                f"got {mount_error}"
+            )
         if out_dir.exists() and not out_dir.is_dir():
             fail(f"{out_dir}: is not a folder; give the datasets folder to write into")
         temps = _parse_temperatures(temperatures)

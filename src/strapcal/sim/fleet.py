@@ -17,7 +17,20 @@ from strapcal.sim.presets import Preset
 from strapcal.sim.session import SimOptions, SimSession, simulate_session
 from strapcal.sim.truth import draw_unit
 
-__all__ = ["FleetSession", "plan_fleet", "session_id", "simulate_fleet", "unit_ids"]
+__all__ = [
+    "MAX_REPEATS",
+    "MAX_UNITS",
+    "FleetSession",
+    "plan_fleet",
+    "session_id",
+    "simulate_fleet",
+    "unit_ids",
+]
+
+#: Most units one simulated fleet may have (the benchmarks go to 1000).
+MAX_UNITS = 100_000
+#: Most sessions per protocol and temperature.
+MAX_REPEATS = 1000
 
 
 def unit_ids(n: int, *, prefix: str = "sim") -> list[str]:
@@ -26,8 +39,8 @@ def unit_ids(n: int, *, prefix: str = "sim") -> list[str]:
     >>> unit_ids(2)
     ['sim-0001', 'sim-0002']
     """
-    if n < 1:
-        raise ConfigError(f"number of units must be >= 1, got {n}")
+    if not 1 <= n <= MAX_UNITS:
+        raise ConfigError(f"number of units must be in [1, {MAX_UNITS}], got {n}")
     width = max(4, len(str(n)))
     return [f"{prefix}-{k:0{width}d}" for k in range(1, n + 1)]
 
@@ -90,8 +103,6 @@ def simulate_fleet(
     """
     if not protocols:
         raise ConfigError("simulate_fleet needs at least one protocol")
-    if repeats < 1:
-        raise ConfigError(f"sessions per protocol must be >= 1, got {repeats}")
     plan = plan_fleet(protocols, units=units, temperatures_c=temperatures_c, repeats=repeats)
 
     def run() -> Iterator[FleetSession]:
@@ -122,6 +133,8 @@ def plan_fleet(
 ) -> list[tuple[str, Protocol, float | None, int | None]]:
     """Every (unit, protocol, temperature, repeat) of a fleet, in simulation order; ``repeat`` is
     ``None`` when ``repeats`` is 1. Session ids follow from :func:`session_id`."""
+    if not 1 <= repeats <= MAX_REPEATS:
+        raise ConfigError(f"sessions per protocol must be in [1, {MAX_REPEATS}], got {repeats}")
     temps: list[float | None] = list(temperatures_c) if temperatures_c else [None]
     reps: list[int | None] = [None] if repeats == 1 else list(range(1, repeats + 1))
     return [(u, p, t, r) for u in units for p in protocols for t in temps for r in reps]

@@ -95,9 +95,59 @@ from strapcal.models import G0
 from strapcal.protocols.model import Protocol
 from strapcal.sim.truth import UnitTruth, stable_int
 
-__all__ = ["SEGMENT_TRUTH", "SimOptions", "SimSession", "simulate_session"]
+__all__ = [
+    "MAX_MOUNT_ERROR_DEG",
+    "MAX_SAMPLE_RATE_HZ",
+    "MAX_SESSION_SAMPLES",
+    "SEGMENT_TRUTH",
+    "TEMPERATURE_RANGE_C",
+    "SimOptions",
+    "SimSession",
+    "check_sample_rate",
+    "check_temperature",
+    "simulate_session",
+]
 
 Array = NDArray[np.float64]
+
+#: Highest sample rate the simulator accepts, Hz (MEMS IMUs output at most a few tens of kHz).
+MAX_SAMPLE_RATE_HZ = 100_000.0
+#: Most samples one simulated session may hold: about 330 bytes each while it is built, so at most
+#: about 1.6 GB (a 3150 s thermal schedule at 1.5 kHz, or 50 s at 100 kHz).
+MAX_SESSION_SAMPLES = 5_000_000
+#: Simulated temperatures, degC: wider than any MEMS part's operating range, bounded all the same.
+TEMPERATURE_RANGE_C = (-100.0, 200.0)
+#: Largest RMS mount error of a pose, deg: a pose further off than that is another pose.
+MAX_MOUNT_ERROR_DEG = 45.0
+
+
+def check_sample_rate(value: Any, *, what: str = "sample_rate_hz") -> float:
+    """``value`` as a sample rate in Hz, or a one-line error naming ``what`` and the range.
+
+    >>> check_sample_rate(200)
+    200.0
+    >>> check_sample_rate(1e9, what="--sample-rate")
+    Traceback (most recent call last):
+    ...
+    strapcal.errors.ConfigError: --sample-rate must be a number of Hz in (0, 100000], got 1000000000.0
+    """
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if ok and math.isfinite(value) and 0 < value <= MAX_SAMPLE_RATE_HZ:
+        return float(value)
+    raise ConfigError(
+        f"{what} must be a number of Hz in (0, {MAX_SAMPLE_RATE_HZ:g}], got {value!r}"
+    )
+
+
+def check_temperature(value: Any, *, what: str = "temperature_c") -> float:
+    """``value`` as a temperature in degC within :data:`TEMPERATURE_RANGE_C`, or a one-line error."""
+    low, high = TEMPERATURE_RANGE_C
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if ok and math.isfinite(value) and low <= value <= high:
+        return float(value)
+    raise ConfigError(f"{what} must be a temperature in [{low:g}, {high:g}] degC, got {value!r}")
+
+
 _E_Z = np.array([0.0, 0.0, 1.0])
 _RAD = math.pi / 180.0
 
@@ -181,7 +231,7 @@ class SimOptions:
 
     def __post_init__(self) -> None:
         checks = (
-            ("mount_error_deg", self.mount_error_deg >= 0),
+            ("mount_error_deg", 0 <= self.mount_error_deg <= MAX_MOUNT_ERROR_DEG),
             ("gravity_m_s2", self.gravity_m_s2 > 0),
             ("slew_base_s", self.slew_base_s > 0),
             ("slew_rate_dps", self.slew_rate_dps > 0),
@@ -190,6 +240,7 @@ class SimOptions:
             ("jitter_s", self.jitter_s >= 0),
             ("drop_fraction", 0 <= self.drop_fraction < 0.5),
             ("noise_filter_order", 1 <= self.noise_filter_order <= 8),
+            ("ambient_c", TEMPERATURE_RANGE_C[0] <= self.ambient_c <= TEMPERATURE_RANGE_C[1]),
         )
         for name, ok in checks:
             value = getattr(self, name)
@@ -747,10 +798,8 @@ def simulate_session(
         validate_id(session, what="session id")
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    fs = float(sample_rate_hz if sample_rate_hz is not None else truth.sample_rate_hz)
-    if not (math.isfinite(fs) and fs > 0):
-        raise ConfigError(f"sample_rate_hz must be > 0, got {sample_rate_hz!r}")
-    ambient = float(temperature_c) if temperature_c is not None else opts.ambient_c
+    fs = check_sample_rate(sample_rate_hz if sample_rate_hz is not None else truth.sample_rate_hz)
+    ambient = check_temperature(temperature_c) if temperature_c is not None else opts.ambient_c
     seq = np.random.SeedSequence([int(seed), stable_int(truth.unit), stable_int(session)])
     streams = seq.spawn(6)
     rng_mount, rng_pose, rng_acc, rng_gyr, rng_temp, rng_time = (
@@ -764,6 +813,12 @@ def simulate_session(
     if n < 2:
         raise ConfigError(
             f"protocol {protocol.name!r} lasts {total:.3g} s: too short for {fs:g} Hz sampling"
+        )
+    if n > MAX_SESSION_SAMPLES:
+        raise ConfigError(
+            f"protocol {protocol.name!r} lasts {total:.0f} s: at {fs:g} Hz that is {n} samples, "
+            f"more than the {MAX_SESSION_SAMPLES} a simulated session may hold; lower the sample "
+            f"rate to at most {math.floor(MAX_SESSION_SAMPLES / total):g} Hz or shorten the protocol"
         )
     t_true = np.arange(n, dtype=np.float64) / fs
     f_p, w_p, idx = _kinematics(pieces, t_true, opts.gravity_m_s2)
