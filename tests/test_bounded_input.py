@@ -238,10 +238,12 @@ def test_pipeline_sample_rate_out_of_range_fails_fast(sim_project: Path, tmp_pat
     proc, seconds = _timed_cli(root, "run", "-q")
     assert proc.returncode != 0
     assert "MemoryError" not in proc.stderr and "Traceback" not in proc.stderr
+    # refused when the pipeline is loaded, located, before anything runs (or is written)
     assert re.search(
-        r"^failed simulate@sim-0001: sample_rate_hz must be a number of Hz in \(0, 100000\], "
-        r"got 1000000000\.0",
+        r"^error: pipeline\.yaml:\d+:\d+: .*sample_rate_hz must be a number of Hz in "
+        r"\(0, 100000\], got 1000000000\.0",
         proc.stderr,
         re.M,
     ), proc.stderr
+    assert not (root / "pipeline.lock").exists()
     assert seconds < FAST_S

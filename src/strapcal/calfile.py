@@ -65,6 +65,7 @@ from strapcal.models import (
     acc_matrix,
     gyr_matrix,
 )
+from strapcal.yamlsafe import safe_load
 
 __all__ = [
     "FORMAT",
@@ -322,7 +323,7 @@ def loads_calibration(
         doc = json.loads(text)
     except json.JSONDecodeError:
         try:
-            doc = yaml.safe_load(text)
+            doc = safe_load(text, source=source)  # aliases bounded, as in every user file
         except yaml.YAMLError as exc:
             raise ConfigError(
                 f"{source}: neither JSON nor YAML ({exc.__class__.__name__})"

@@ -147,20 +147,19 @@ def check_lock(project: Path | None) -> None:
     from pathlib import Path
 
     from strapcal.errors import ConfigError
-    from strapcal.pipeline.lockfile import LOCK_FILE, lock_is_current, read_lock
+    from strapcal.pipeline.lockfile import LOCK_FILE
+    from strapcal.pipeline.lockfile import check_lock as lock_check
 
     root = Path(".") if project is None else Path(project)
     path = root / LOCK_FILE
-    if not path.is_file() or not (root / "pipeline.yaml").is_file() or lock_is_current(root):
+    if not (root / "pipeline.yaml").is_file():
         return
     fix = (
         f"restore it ('git checkout {LOCK_FILE}') or delete it and run 'strapcal run' to "
         "rebuild it from the cache"
     )
     try:
-        read_lock(root)
-    except UnicodeDecodeError:
-        fail(f"{path}: not a valid lock file (not UTF-8 text); {fix}")
+        lock_check(root)  # the engine's check; here with the path and the way out
     except ConfigError as exc:
         msg = str(exc)
         if msg.startswith(LOCK_FILE + ":"):

@@ -10,7 +10,15 @@ from typing import Any
 
 import typer
 
-from strapcal.cli._common import PROJECT_HELP, check_lock, fail, help_text, install, os_error
+from strapcal.cli._common import (
+    PROJECT_HELP,
+    check_lock,
+    fail,
+    help_text,
+    install,
+    one_line,
+    os_error,
+)
 
 __all__ = ["register"]
 
@@ -173,7 +181,7 @@ def run_cmd(
             )
         return
     for iid, err in sorted(report.failed.items()):
-        print(f"failed {iid}: {err}", file=sys.stderr)
+        print(f"failed {iid}: {one_line(err)}", file=sys.stderr)
     for unit, why in sorted(report.incomplete.items()):
         print(f"not calibrated {unit}: {why}", file=sys.stderr)
     if not quiet:

@@ -31,4 +31,5 @@ COMMON_MODULES: tuple[str, ...] = (
     "strapcal.segment.stats",
     "strapcal.sensors",
     "strapcal.stages._common",
+    "strapcal.yamlsafe",
 )

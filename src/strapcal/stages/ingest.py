@@ -105,6 +105,7 @@ def split_sources(
         "strapcal.protocols.model",
         "strapcal.schemas",
         "strapcal.sensors",
+        "strapcal.yamlsafe",
     ),
 )
 def ingest_datasets(ctx: StageContext, params: IngestParams) -> dict[str, pl.DataFrame]:

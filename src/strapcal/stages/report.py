@@ -38,6 +38,7 @@ _MODULES = (
     "strapcal.report:templates",  # the jinja2 templates and stylesheet are part of the code
     "strapcal.schemas",
     "strapcal.sensors",
+    "strapcal.yamlsafe",
     "strapcal.thermal",
 )
 

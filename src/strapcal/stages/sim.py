@@ -90,13 +90,14 @@ class SimulateParams:
             raise ConfigError(
                 f"sim.simulate: params.seed must be a non-negative integer, got {self.seed!r}"
             )
+        from strapcal.sim.session import check_sample_rate
+
         rate = self.sample_rate_hz
-        if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0:
+        if isinstance(rate, bool):
             raise ConfigError(
                 f"sim.simulate: params.sample_rate_hz must be a positive number, got {rate!r}"
             )
-        if not math.isfinite(rate):
-            raise ConfigError(f"sim.simulate: params.sample_rate_hz must be finite, got {rate!r}")
+        rate = check_sample_rate(rate, what="sim.simulate: params.sample_rate_hz")
         object.__setattr__(self, "sample_rate_hz", float(rate))
         temps = self.temperatures_c
         if isinstance(temps, str | int | float) or not all(
@@ -149,6 +150,7 @@ TRUTH_SEGMENTS: dict[str, pl.DataType] = {
         "strapcal.protocols.model",
         "strapcal.schemas",
         "strapcal.sensors",
+        "strapcal.yamlsafe",
         "strapcal.sim",
         "strapcal.sim.fleet",
         "strapcal.sim.io",
