@@ -346,3 +346,15 @@ def test_counts_of_an_unknown_sensor_end_to_end(tmp_path: Path) -> None:
     assert abs(norm.mean() - 9.80665) < 0.01, norm.mean()
     w = rest.select(["gyr_x", "gyr_y", "gyr_z"]).to_numpy()
     assert np.all(np.abs(w.mean(axis=0)) < 0.05), w.mean(axis=0)  # deg/s: the bias is removed
+
+
+def test_run_with_no_unit_says_so(tmp_path: Path) -> None:
+    """A fresh project with no data, or a units glob that matches nothing, is a one-line error
+    (it was an internal ColumnNotFoundError from the registry stage)."""
+    root = tmp_path / "empty"
+    assert _cli("init", str(root)).exit_code == 0
+    res = _cli("run", "-C", str(root))
+    assert res.exit_code != 0, res.output
+    assert "no unit to run" in res.stderr and "strapcal import" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and "ColumnNotFound" not in res.stderr
+    assert not (root / "pipeline.lock").exists()

@@ -178,6 +178,11 @@ def run(
     if jobs is not None and jobs < 1:
         raise ConfigError(f"-j {jobs}: the number of jobs must be at least 1")
     pipe = _as_pipeline(project)
+    if not pipe.units:
+        raise ConfigError(
+            f"{PIPELINE_FILE}: units: no unit to run (no folder of datasets/ matches the units "
+            "of pipeline.yaml); import recordings with 'strapcal import' or fix 'units:'"
+        )
     return run_pipeline(
         pipe,
         targets=targets,

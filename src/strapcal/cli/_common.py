@@ -80,7 +80,8 @@ def plain_text(text: str) -> str:
 
 
 #: Longest message :func:`one_line` returns; a longer one keeps its start (the location) and end.
-MAX_MESSAGE_CHARS = 300
+#: Room for two absolute paths and a fix (a 428 KB message was the case to bound).
+MAX_MESSAGE_CHARS = 500
 
 
 def one_line(text: str, *, limit: int = MAX_MESSAGE_CHARS) -> str:
