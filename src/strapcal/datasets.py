@@ -76,7 +76,7 @@ import yaml
 
 from strapcal.errors import ConfigError
 from strapcal.sensors import ACC_UNITS, GYR_UNITS, SENSOR_MODELS, SensorModel, is_model_file
-from strapcal.yamlsafe import safe_load
+from strapcal.yamlsafe import load_document
 
 __all__ = [
     "ACC_UNITS",
@@ -340,20 +340,7 @@ def parse_session_yaml(
     >>> meta.sample_rate_hz, meta.raw_units["temp"]
     (100.0, 'degC')
     """
-    if isinstance(text, bytes):
-        try:
-            text = text.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise ConfigError(
-                f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})"
-            ) from None
-    try:
-        doc = safe_load(text, source=str(source))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{source}: invalid YAML{where}: {problem}") from None
+    doc = load_document(text, source=str(source))
     if not isinstance(doc, dict):
         raise ConfigError(
             f"{source}: expected a mapping of session fields, got {type(doc).__name__}"

@@ -78,7 +78,7 @@ import yaml
 
 from strapcal.errors import ConfigError
 from strapcal.models import G0
-from strapcal.yamlsafe import safe_load
+from strapcal.yamlsafe import load_document
 
 if TYPE_CHECKING:
     from strapcal.calibration.conversion import Conversion
@@ -470,20 +470,7 @@ def parse_sensor_model(text: str | bytes, *, source: str) -> SensorModel:
 
 
 def _parse(text: str | bytes, *, source: str, shipped_names: bool) -> SensorModel:
-    if isinstance(text, bytes):
-        try:
-            text = text.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise ConfigError(
-                f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})"
-            ) from None
-    try:
-        raw = safe_load(text, source=str(source))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{source}: invalid YAML{where}: {problem}") from None
+    raw = load_document(text, source=str(source))
     doc = _Fields(raw, source=source)
     doc.keys(_TOP_REQUIRED, _TOP_OPTIONAL)
     schema = doc.doc.get("schema", SENSOR_MODEL_SCHEMA_VERSION)

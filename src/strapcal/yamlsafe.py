@@ -16,7 +16,7 @@ import yaml
 
 from strapcal.errors import ConfigError
 
-__all__ = ["MAX_ALIAS_NODES", "check_aliases", "safe_load"]
+__all__ = ["load_document", "MAX_ALIAS_NODES", "check_aliases", "safe_load"]
 
 #: Most nodes aliases may add to a document once expanded (beyond the nodes written out). Real
 #: files reuse a few small anchors; nine levels of nine aliases would add 387 million.
@@ -118,3 +118,23 @@ def safe_load(text: str, *, source: str, loader: Any = yaml.SafeLoader) -> Any:
         return ldr.construct_document(node)
     finally:
         ldr.dispose()
+
+
+def load_document(text: str | bytes, *, source: str) -> Any:
+    """A user's YAML document (UTF-8 bytes or text) with aliases bounded (:func:`safe_load`);
+    undecodable text and YAML syntax errors become one-line
+    :class:`~strapcal.errors.ConfigError` naming ``source`` (and the line)."""
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(
+                f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+            ) from None
+    try:
+        return safe_load(text, source=str(source))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{source}: invalid YAML{where}: {problem}") from None
