@@ -29,6 +29,7 @@ __all__ = [
     "SensorResult",
     "conversion_from_row",
     "finite_or_none",
+    "result_from_coefficients",
 ]
 
 Array = NDArray[np.float64]
@@ -238,3 +239,61 @@ class SensorResult:
                 "source": self.conversion.source,
             },
         }
+
+
+def result_from_coefficients(
+    rows: pl.DataFrame,
+    *,
+    sensor: str,
+    conversion: Conversion,
+    covariance: pl.DataFrame | None = None,
+) -> SensorResult:
+    """The :class:`SensorResult` of one (session, sensor, method)'s COEFFICIENTS rows: values,
+    standard errors and observability as the fit stated them, relative to ``conversion``.
+
+    The covariance is that of the matching :data:`COVARIANCE` rows where ``covariance`` has them,
+    else the diagonal of the stated standard errors (correlations dropped). The residual summary
+    is not in those rows and is left empty.
+
+    Raises
+    ------
+    FitError
+        A parameter of the triad missing from ``rows``.
+    """
+    from strapcal.errors import FitError
+
+    names = ACC_PARAMS if sensor == "acc" else GYR_PARAMS
+    by = {r["parameter"]: r for r in rows.iter_rows(named=True)}
+    missing = [n for n in names if n not in by]
+    if missing:
+        raise FitError(f"coefficients of {sensor}: parameter {missing[0]!r} missing")
+    values = {n: by[n]["value"] for n in names}
+    se = {n: by[n]["se"] for n in names}
+    method = str(rows["method"][0])
+    cov_names = tuple(n for n in names if se[n] is not None and se[n] > 0)
+    cov = np.diag([float(se[n]) ** 2 for n in cov_names])
+    if covariance is not None and covariance.height:
+        c = covariance.filter(
+            (pl.col("unit") == rows["unit"][0])
+            & (pl.col("session") == rows["session"][0])
+            & (pl.col("sensor") == sensor)
+            & (pl.col("method") == method)
+        )
+        if c.height:
+            cov_names = tuple(dict.fromkeys(c["row"].to_list()))
+            k = len(cov_names)
+            cov = c["value"].to_numpy().astype(np.float64).reshape(k, k)
+    temps = [r["temp_c"] for r in by.values() if r["temp_c"] is not None]
+    return SensorResult(
+        sensor="acc" if sensor == "acc" else "gyr",
+        method=method,
+        params=values,
+        se=se,
+        observable={n: bool(by[n]["observable"]) for n in names},
+        vector=np.array([values[n] or 0.0 for n in names], dtype=np.float64),
+        residuals=Residuals("unknown", None, None, None, len(cov_names), None, 0, None),
+        conversion=conversion,
+        cov=cov,
+        cov_names=cov_names,
+        temp_c=float(temps[0]) if temps else None,
+    )

@@ -24,7 +24,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import polars as pl
 
 from strapcal.calfile import calibration_from_results, dumps_calibration, temperature_model_of
@@ -32,13 +31,12 @@ from strapcal.calibration.conversion import Conversion
 from strapcal.calibration.core import ROTATION_METHODS
 from strapcal.calibration.result import (
     CONVERSIONS,
-    Residuals,
     SensorResult,
     conversion_from_row,
+    result_from_coefficients,
 )
 from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError, FitError
-from strapcal.models import ACC_PARAMS, GYR_PARAMS
 from strapcal.pipeline.registry import Blob, StageContext, stage
 from strapcal.report.params import ReportParams
 from strapcal.schemas import COEFFICIENTS
@@ -90,32 +88,6 @@ class CalibrationFileParams:
         if not isinstance(self.method, str) or not self.method:
             raise ConfigError(f"calibration.file: params.method {self.method!r} is not a method")
         self.site()
-
-
-def result_from_coefficients(
-    rows: pl.DataFrame, *, sensor: str, conversion: Conversion
-) -> SensorResult:
-    """The :class:`SensorResult` of one (session, sensor, method)'s COEFFICIENTS rows: values,
-    standard errors and observability as the fit stated them, relative to ``conversion``
-    (covariance and residual summary are not in those rows and are left empty)."""
-    names = ACC_PARAMS if sensor == "acc" else GYR_PARAMS
-    by = {r["parameter"]: r for r in rows.iter_rows(named=True)}
-    missing = [n for n in names if n not in by]
-    if missing:
-        raise FitError(f"coefficients of {sensor}: parameter {missing[0]!r} missing")
-    values = {n: by[n]["value"] for n in names}
-    temps = [r["temp_c"] for r in by.values() if r["temp_c"] is not None]
-    return SensorResult(
-        sensor="acc" if sensor == "acc" else "gyr",
-        method=str(rows["method"][0]),
-        params=values,
-        se={n: by[n]["se"] for n in names},
-        observable={n: bool(by[n]["observable"]) for n in names},
-        vector=np.array([values[n] or 0.0 for n in names], dtype=np.float64),
-        residuals=Residuals("unknown", None, None, None, 0, None, 0, None),
-        conversion=conversion,
-        temp_c=float(temps[0]) if temps else None,
-    )
 
 
 def _coefficients(ctx: StageContext, unit: str) -> pl.DataFrame:

@@ -25,12 +25,16 @@ import polars as pl
 
 from strapcal.calibration import core
 from strapcal.calibration.conversion import Conversion
-from strapcal.calibration.result import CONVERSIONS, COVARIANCE, Residuals, SensorResult
+from strapcal.calibration.result import (
+    CONVERSIONS,
+    COVARIANCE,
+    SensorResult,
+    result_from_coefficients,
+)
 from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError
 from strapcal.fit.triad import TriadFit, norm_residual_keep
 from strapcal.fit.uncertainty import norm_sigma
-from strapcal.models import ACC_PARAMS
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
 from strapcal.segment.select import usable_segments
@@ -268,35 +272,8 @@ def _acc_reference(
                 ["_d", "session"], nulls_last=True
             )
         rows = rows.filter(pl.col("session") == per["session"][0])
-    vals = dict(zip(rows["parameter"].to_list(), rows["value"].to_list(), strict=True))
-    ses = dict(zip(rows["parameter"].to_list(), rows["se"].to_list(), strict=True))
-    p = np.array([vals.get(n) or 0.0 for n in ACC_PARAMS], dtype=np.float64)
-    se = np.array([ses.get(n) or 0.0 for n in ACC_PARAMS], dtype=np.float64)
-    est = [n for n, v in zip(ACC_PARAMS, se, strict=True) if v > 0]
-    cov = np.diag(se[se > 0] ** 2)
-    chosen = rows["session"][0]
-    if covariance is not None and covariance.height:
-        c = covariance.filter(
-            (pl.col("session") == chosen)
-            & (pl.col("method") == "triad_lm")
-            & (pl.col("sensor") == "acc")
-            & ((pl.col("unit") == unit) if unit else pl.lit(True))
-        )
-        if c.height:
-            names = list(dict.fromkeys(c["row"].to_list()))
-            cov = c["value"].to_numpy().astype(np.float64).reshape(len(names), len(names))
-            est = names
-    return SensorResult(
-        sensor="acc",
-        method="triad_lm",
-        params={n: vals.get(n) for n in ACC_PARAMS},
-        se={n: ses.get(n) for n in ACC_PARAMS},
-        observable={n: n in est for n in ACC_PARAMS},
-        vector=p,
-        residuals=Residuals("norm", None, None, None, len(est), None, 0, None),
-        conversion=conversion,
-        cov=cov,
-        cov_names=tuple(est),
+    return result_from_coefficients(
+        rows, sensor="acc", conversion=conversion, covariance=covariance
     )
 
 
