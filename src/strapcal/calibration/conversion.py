@@ -129,16 +129,6 @@ class Conversion:
         """``F_o``/``w_o`` back to raw readings (Eq. 9 / 16)."""
         return np.asarray(physical, dtype=np.float64) / self.factor + self.offset_array
 
-    def describe(self) -> str:
-        """One line: offset, scale, unit and source."""
-        per = "g" if self.sensor == "acc" else "deg/s"
-        off = ", ".join(f"{x:.6g}" for x in self.offset)
-        sc = ", ".join(f"{x:.6g}" for x in self.scale)
-        return (
-            f"{self.sensor}: offset ({off}) {self.raw_unit}, scale ({sc}) {self.raw_unit}/{per} "
-            f"[{self.source}]"
-        )
-
 
 def si_conversion(sensor: Sensor, raw_unit: str) -> Conversion | None:
     """The exact conversion of an SI-like raw unit (``m/s^2``, ``g``, ``deg/s``, ``rad/s``), or

@@ -15,7 +15,7 @@ same recording gives the same coefficients and standard errors on both paths.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -753,10 +753,6 @@ class SessionCalibration:
     method: str
     conversions: dict[str, Conversion]
     gyro_reason: str | None = None
-    notes: tuple[str, ...] = field(default=())
-
-    def with_note(self, note: str) -> SessionCalibration:
-        return replace(self, notes=(*self.notes, note))
 
 
 def calibrate_session(

@@ -17,7 +17,7 @@ from typing import Any, cast
 import numpy as np
 import polars as pl
 
-from strapcal.calibration.conversion import ACC_SI, GYR_SI, Conversion
+from strapcal.calibration.conversion import ACC_SI, GYR_SI
 from strapcal.calibration.core import (
     ROTATION_METHODS,
     TRIAD_METHODS,
@@ -324,8 +324,3 @@ def _explain(exc: FitError, seg: pl.DataFrame, file: Path) -> str:
     return (
         f"{file}: no static segment detected; check the protocol and that the unit was held still"
     )
-
-
-def conversion_summary(conv: Conversion) -> str:
-    """One line for the terminal."""
-    return conv.describe()
