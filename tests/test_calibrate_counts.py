@@ -151,7 +151,7 @@ def test_counts_declared_for_si_data_and_too_few_poses_are_one_line_errors(recor
     frame.with_columns([((pl.col(f"acc_{a}") - 32768.0) / 414.0) for a in "xyz"]).write_parquet(si)
     res = _run(si, "--protocol", proto, *COUNTS)
     assert res.exit_code != 0 and len(res.stderr.strip().splitlines()) == 1
-    assert "counts" in res.stderr, res.stderr
+    assert "acc declared in counts" in res.stderr and "not counts" in res.stderr, res.stderr
     short = tmp_path / "short.parquet"
     frame.filter(pl.col("t") < 80.0).write_parquet(short)
     res = _run(short, "--protocol", proto, *COUNTS)
