@@ -253,3 +253,16 @@ def test_python_api_is_the_command(recording):
     ).document()
     cli = json.loads(_run(data, "--protocol", proto, *COUNTS, "--json").stdout)
     assert json.loads(json.dumps(doc)) == cli
+
+
+def test_real_session_whose_gyro_fit_misfits_fails_loudly():
+    """The real Ferraris recording read as a free hand-held session: its 13 motions do not fit
+    the gyro model (14 deg RMS, ~1000x the noise); that is an error with non-zero exit, not an
+    accelerometer-only result with exit 0 (--require gyr is for gyros the data cannot fix)."""
+    csv = REAL / "example_ferraris_session.csv"
+    if not csv.exists():
+        pytest.skip("../shared/data/imucal_ferraris_session is only present beside a checkout")
+    res = _run(csv, "--protocol", "handheld", "--sample-rate", 102.4, "--json")
+    assert res.exit_code != 0 and res.stdout == "", res.output
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert "times the noise model's" in res.stderr, res.stderr

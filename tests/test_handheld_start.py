@@ -239,14 +239,16 @@ def test_fit_far_from_its_noise_model_raises(session) -> None:
     with pytest.raises(FitError, match=r"times the noise model's .* bound 100 times") as exc:
         _fit(session, w)
     assert "\n" not in str(exc.value)
-    soft = _fit(session, w, require_gyro=False)
-    assert soft.gyr_reason is not None and "noise model" in soft.gyr_reason
-    assert all(v is None for v in soft.gyr_params.values())
+    # a failed fit is not a gyro the data cannot determine: an error even when it is optional
+    with pytest.raises(FitError, match=r"times the noise model's"):
+        _fit(session, w, require_gyro=False)
 
 
 def test_fit_that_does_not_converge_raises(session) -> None:
     with pytest.raises(FitError, match="did not converge in 2 iterations"):
         _fit(session, (session["gyr"] - OFFSET) / GYR_PER_DPS, max_iter=2)
+    with pytest.raises(FitError, match="did not converge in 2 iterations"):
+        _fit(session, (session["gyr"] - OFFSET) / GYR_PER_DPS, max_iter=2, require_gyro=False)
 
 
 def test_saturated_motions_leave_the_accelerometer_result(session) -> None:

@@ -50,9 +50,10 @@ the rank and conditioning of the whitened direction Jacobian; undetermined param
 Failure is loud: a gyro that the recording cannot determine (too few unsaturated motions, motions
 that turn gravity too little to fix the scale), a joint fit that does not converge, and one whose
 residuals are far outside the noise model (:data:`MISFIT_RMS_RATIO`) raise
-:class:`~strapcal.errors.FitError` with the reason -- or, with ``require_gyro=False``, return the
-accelerometer norm fit with every gyro parameter null and the reason in
-:attr:`HandheldFit.gyr_reason` (see :func:`fit_handheld`).
+:class:`~strapcal.errors.FitError` with the reason. Only a gyro the recording cannot determine
+may instead, with ``require_gyro=False``, leave the accelerometer norm fit with every gyro
+parameter null and the reason in :attr:`HandheldFit.gyr_reason` (see :func:`fit_handheld`); a
+fit that failed never does.
 """
 
 from __future__ import annotations
@@ -421,10 +422,10 @@ def fit_handheld(
     Raises
     ------
     FitError
-        Fewer than 9 poses or invalid intervals; and with ``require_gyro``, a gyro that is not
+        Fewer than 9 poses or invalid intervals; with ``require_gyro``, a gyro that is not
         determinable (fewer than :data:`MIN_MOTIONS` unsaturated motions; motions that turn
-        gravity too little to fix the scale, see :data:`MIN_TOTAL_TURN_DEG`), a joint fit that
-        does not converge, or one whose residuals are more than :data:`MISFIT_RMS_RATIO` (100)
+        gravity too little to fix the scale, see :data:`MIN_TOTAL_TURN_DEG`); and always (a
+        failed fit is not a gyro the data cannot determine) a joint fit that does not converge, or one whose residuals are more than :data:`MISFIT_RMS_RATIO` (100)
         times what the noise model predicts (RMS of the whitened residuals, i.e. a reduced
         chi-square above 10^4). Under the noise model the reduced chi-square is 1 with a spread
         of ``sqrt(2/dof)``; a moderate excess -- coloured noise, small unmodelled effects --
@@ -718,13 +719,13 @@ def fit_handheld(
     r = cur["r"]
     ang = np.degrees(np.linalg.norm(r, axis=1))
     rms_deg = float(np.sqrt(np.mean(ang**2)))
+    # a fit that failed is an error whatever require_gyro says: that only lets a gyro the
+    # recording cannot determine leave the accelerometer result standing
     if not converged:
-        return _gyro_failed(
-            f"gyro fit did not converge in {it} iterations (gravity direction residual RMS "
-            f"{rms_deg:.3g} deg); check that the static intervals are still poses and that no "
-            "samples are missing from the motions",
-            require_gyro,
-            acc_only,
+        raise FitError(
+            f"handheld: gyro fit did not converge in {it} iterations (gravity direction residual "
+            f"RMS {rms_deg:.3g} deg); check that the static intervals are still poses and that no "
+            "samples are missing from the motions"
         )
 
     # observability of vec(T) (whitened direction columns) and the joint covariance
@@ -737,13 +738,11 @@ def fit_handheld(
     n_res = rw.size
     chi2_r, factor, _ = chi2_scale(rw, int(k_ok.sum()))
     if chi2_r > MISFIT_RMS_RATIO**2:
-        return _gyro_failed(
-            f"gyro fit residuals {math.sqrt(chi2_r):.3g} times the noise model's (gravity "
-            f"direction residual RMS {rms_deg:.3g} deg over {kk} motions; bound "
+        raise FitError(
+            f"handheld: gyro fit residuals {math.sqrt(chi2_r):.3g} times the noise model's "
+            f"(gravity direction residual RMS {rms_deg:.3g} deg over {kk} motions; bound "
             f"{MISFIT_RMS_RATIO:g} times): a pose that was not still, samples missing from a "
-            "motion, or a gyro that is not linear",
-            require_gyro,
-            acc_only,
+            "motion, or a gyro that is not linear"
         )
     cov = (vt[k_ok].T / sv[k_ok] ** 2) @ vt[k_ok] / np.outer(scale, scale) * factor
     if factor > 1.0:
