@@ -10,7 +10,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PLUGIN_DIR", "cli", "make_project", "run_json", "snapshot", "write_pipeline"]
+__all__ = [
+    "PLUGIN_DIR",
+    "cli",
+    "make_project",
+    "run_json",
+    "session_processes",
+    "snapshot",
+    "write_pipeline",
+]
 
 PLUGIN_DIR = Path(__file__).resolve().parent
 
@@ -94,4 +102,22 @@ def snapshot(root: Path) -> dict[str, bytes]:
         rel = p.relative_to(root).as_posix()
         if p.is_file() and not rel.startswith("datasets/"):
             out[rel] = p.read_bytes()
+    return out
+
+
+def session_processes(sid: int) -> list[Any]:
+    """The live (not zombie) processes of session ``sid`` (psutil.Process objects).
+
+    A driver started with ``start_new_session=True`` has its pid as session id, and every process
+    it starts keeps that id even once re-parented to PID 1.
+    """
+    import psutil
+
+    out = []
+    for p in psutil.process_iter():
+        try:
+            if os.getsid(p.pid) == sid and p.status() != psutil.STATUS_ZOMBIE:
+                out.append(p)
+        except (ProcessLookupError, PermissionError, psutil.NoSuchProcess):
+            continue
     return out
