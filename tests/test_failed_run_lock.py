@@ -19,6 +19,7 @@ import yaml
 import strapcal.api as api
 from engine_plugins.projects import cli
 from strapcal.errors import ConfigError
+from strapcal.pipeline.store import TRUST_STAT_MIN_BYTES
 
 BROKEN = "eighteen_position/session.yaml"
 
@@ -173,3 +174,129 @@ def test_a_targeted_run_recomputes_a_rotted_object(built: dict[int, Path], tmp_p
     assert obj.read_bytes() == good
     status = cli(root, "status", iid)
     assert "corrupt" not in status.stdout and "stale" not in status.stdout, status.stdout
+
+
+def _object_of(root: Path, iid: str, output: str) -> Path:
+    digest = _entries(root)[iid]["outputs"][output]  # type: ignore[index]
+    (obj,) = (root / "stages" / iid.partition("@")[0]).rglob(f"{digest}.*")
+    return obj
+
+
+def test_a_warm_no_op_run_recomputes_a_rotted_result(
+    built: dict[int, Path], tmp_path: Path
+) -> None:
+    """Results a certificate or export states are small and rehashed by every run, so an
+    untargeted no-op notices a flipped byte in them (the stat cache alone did not)."""
+    root = _copy(built[1], tmp_path / "p")
+    assert cli(root, "run", "-q").returncode == 0  # the copy has new inodes: relearn them
+    iid = "acc_triad@sim-0001"
+    obj = _object_of(root, iid, "coefficients")
+    assert obj.stat().st_size < TRUST_STAT_MIN_BYTES
+    good = obj.read_bytes()
+    _rot(obj)
+    proc = cli(root, "run", "--json", "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert yaml.safe_load(proc.stdout)["executed"] == [iid]  # its bytes recompute equal: cutoff
+    assert obj.read_bytes() == good
+
+
+def test_verify_finds_rot_in_large_objects_and_reports_and_run_verify_mends_it(
+    built: dict[int, Path], tmp_path: Path
+) -> None:
+    root = _copy(built[1], tmp_path / "p")
+    assert cli(root, "run", "-q").returncode == 0
+    samples = _object_of(root, "ingest@sim-0001", "samples")
+    report = root / "reports" / "sim-0001.html"
+    assert samples.stat().st_size >= TRUST_STAT_MIN_BYTES
+    assert report.stat().st_size >= TRUST_STAT_MIN_BYTES
+    good = {samples: samples.read_bytes(), report: report.read_bytes()}
+    ok = cli(root, "verify")
+    assert ok.returncode == 0 and "all intact" in ok.stderr, ok.stderr
+    for path in good:
+        _rot(path)
+    # large files are trusted by (size, mtime, inode): a plain run does not read them ...
+    noop = cli(root, "run", "--json", "-q")
+    assert noop.returncode == 0 and yaml.safe_load(noop.stdout)["executed"] == []
+    # ... verify does, names each file with its instance, and changes nothing
+    state = _checksums(root) | {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in (root / ".strapcal").rglob("*")
+        if p.is_file()
+    }
+    bad = cli(root, "verify")
+    assert bad.returncode == 1
+    lines = [ln for ln in bad.stderr.splitlines() if ln.startswith("bad ")]
+    assert len(lines) == 2, bad.stderr
+    rel = samples.relative_to(root).as_posix()
+    assert any(rel in ln and "ingest@sim-0001" in ln and "corrupt" in ln for ln in lines), lines
+    assert any("reports/sim-0001.html" in ln and "report@sim-0001" in ln for ln in lines), lines
+    assert "strapcal run --verify" in bad.stderr
+    after = _checksums(root) | {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in (root / ".strapcal").rglob("*")
+        if p.is_file()
+    }
+    assert after == state
+    mend = cli(root, "run", "--verify", "--json", "-q")
+    assert mend.returncode == 0, mend.stderr
+    rep = yaml.safe_load(mend.stdout)
+    assert "ingest@sim-0001" in rep["executed"] and "reports/sim-0001.html" in rep["published"]
+    for path, data in good.items():
+        assert path.read_bytes() == data, path
+    assert cli(root, "verify").returncode == 0
+
+
+def test_status_and_dry_run_name_results_the_lock_and_reports_do_not_show(
+    built: dict[int, Path], tmp_path: Path
+) -> None:
+    """A result that is cached while pipeline.lock and reports/ hold another one (here: a
+    param changed, run, changed back) is not 'up to date': a run has to write them."""
+    root = _copy(built[1], tmp_path / "p")
+    assert cli(root, "run", "-q").returncode == 0
+    report = (root / "reports" / "sim-0001.html").read_bytes()
+    lock = (root / "pipeline.lock").read_bytes()
+    text = (root / "pipeline.yaml").read_text()
+    assert "\nparams: {}\n" in text
+    (root / "pipeline.yaml").write_text(
+        text.replace("\nparams: {}\n", "\nparams: {site: {gravity: 9.81}}\n")
+    )
+    assert cli(root, "run", "-q").returncode == 0
+    (root / "pipeline.yaml").write_text(text)
+    status = cli(root, "status", "--why")
+    assert status.returncode == 0, status.stderr
+    rows = dict(ln.split(": ", 1) for ln in status.stdout.splitlines())
+    assert rows["ingest@sim-0001"] == "up to date"
+    assert rows["acc_triad@sim-0001"].startswith("unpublished (pipeline.lock records another")
+    assert "reports/sim-0001.html is not this output" in rows["report@sim-0001"]
+    assert not any(r.startswith("stale") for r in rows.values()), rows
+    dry = cli(root, "run", "--dry-run")
+    assert dry.returncode == 0
+    assert "would publish report@sim-0001: " in dry.stdout and "would run" not in dry.stdout
+    assert " to publish, " in dry.stderr
+    done = cli(root, "run", "--json", "-q")
+    assert yaml.safe_load(done.stdout)["executed"] == []
+    assert (root / "reports" / "sim-0001.html").read_bytes() == report
+    assert (root / "pipeline.lock").read_bytes() == lock
+    assert all(ln.endswith(": up to date") for ln in cli(root, "status").stdout.splitlines()), (
+        "after the run"
+    )
+
+
+def test_a_failed_run_keeps_the_lock_header_too(built: dict[int, Path], tmp_path: Path) -> None:
+    """The header records the libraries the entries were computed with: a failed run that
+    replaced no entry must not stamp this interpreter's versions on them."""
+    root = _copy(built[3], tmp_path / "p")
+    path = root / "pipeline.lock"
+    doc = yaml.safe_load(path.read_text())
+    assert "numpy" in doc["libraries"]
+    path.write_text(
+        path.read_text().replace(f"numpy: '{doc['libraries']['numpy']}'", "numpy: '0.1'")
+    )
+    assert yaml.safe_load(path.read_text())["libraries"]["numpy"] == "0.1"
+    lock = path.read_bytes()
+    with open(root / "datasets" / "sim-0002" / BROKEN, "a") as fh:
+        fh.write("colour: blue\n")
+    proc = cli(root, "run", "--json", "-q", "-j", "2")
+    assert proc.returncode == 1
+    assert yaml.safe_load(proc.stdout)["executed"] == []  # keys use the running versions
+    assert path.read_bytes() == lock

@@ -28,9 +28,12 @@ from strapcal.pipeline.lockfile import LOCK_FILE, read_lock, read_lock_text
 from strapcal.pipeline.runner import (
     InstanceStatus,
     RunReport,
+    VerifyReport,
     build_instances,
+    interrupted_run,
     run_pipeline,
     status_pipeline,
+    verify_pipeline,
 )
 from strapcal.pipeline.store import STATE_DIR, TMP_PREFIX, read_parquet_bytes, sha256_bytes
 
@@ -52,6 +55,9 @@ __all__ = [
     "run",
     "show",
     "status",
+    "verify",
+    "VerifyReport",
+    "interrupted",
 ]
 
 
@@ -150,6 +156,7 @@ def run(
     dry_run: bool = False,
     keep_going: bool = False,
     quiet: bool = False,
+    verify: bool = False,
 ) -> RunReport:
     """Bring ``targets`` (``stage`` or ``stage@UNIT``; default: everything) up to date.
 
@@ -167,6 +174,9 @@ def run(
         Report what would run and why; change nothing.
     keep_going
         Continue with the other instances after a failure.
+    verify
+        Rehash every object and published copy instead of trusting the stat cache; a corrupt
+        object is recomputed and a published copy that differs is rewritten.
 
     Returns
     -------
@@ -193,6 +203,7 @@ def run(
         dry_run=dry_run,
         keep_going=keep_going,
         quiet=quiet,
+        verify=verify,
     )
 
 
@@ -201,6 +212,16 @@ def status(
 ) -> list[InstanceStatus]:
     """Per instance: ``"up to date"`` or ``"stale"`` with reasons (vs the cache and pipeline.lock)."""
     return status_pipeline(_as_pipeline(project), targets=targets)
+
+
+def interrupted(*, project: Pipeline | str | os.PathLike[str] | None = None) -> str | None:
+    """One line on a run that was killed before it finished (or is running now), else ``None``."""
+    return interrupted_run(_as_pipeline(project))
+
+
+def verify(*, project: Pipeline | str | os.PathLike[str] | None = None) -> VerifyReport:
+    """Rehash every object pipeline.lock names and every published copy; change nothing."""
+    return verify_pipeline(_as_pipeline(project))
 
 
 def dag(*, project: Pipeline | str | os.PathLike[str] | None = None, mermaid: bool = False) -> str:

@@ -1,4 +1,4 @@
-"""Engine verbs: ``init``, ``run``, ``status``, ``dag``, ``show``, ``gc``, ``params diff``,
+"""Engine verbs: ``init``, ``run``, ``status``, ``verify``, ``dag``, ``show``, ``gc``, ``params diff``,
 ``metrics diff``. Thin wrappers over :mod:`strapcal.api`; progress on stderr, ``--json`` on stdout."""
 
 from __future__ import annotations
@@ -137,6 +137,11 @@ def run_cmd(
         False, "--keep-going", "-k", help="Run what does not depend on a failed stage."
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
+    verify: bool = typer.Option(
+        False,
+        "--verify",
+        help="Rehash every cached object and published copy first; recompute what is corrupt.",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the run report as JSON on stdout."),
     project: Path = _PROJECT,
 ) -> None:
@@ -148,6 +153,10 @@ def run_cmd(
     Exits 1 when a stage failed, or when a unit's certificate has no coefficients of its
     certified method (one line per unit says why); with --keep-going every certificate is
     still written.
+
+    Cached objects of 64 KiB or more are trusted while their size, mtime and inode are
+    unchanged; smaller ones (coefficients, calibration files) are rehashed on every run.
+    --verify rehashes everything (see also 'strapcal verify').
 
     Examples:
     $ strapcal run
@@ -167,6 +176,7 @@ def run_cmd(
             dry_run=dry_run,
             keep_going=keep_going,
             quiet=quiet,
+            verify=verify,
         )
     except _errors() as exc:
         fail(str(exc))
@@ -174,10 +184,17 @@ def run_cmd(
         _emit_json(report.to_json())
     if dry_run:
         if not as_json:
+            if report.interrupted:
+                print(f"note: {report.interrupted}", file=sys.stderr)
             for iid, reason in sorted(report.would_run.items()):
                 print(f"would run {iid}: {reason}")
+            for iid, reason in sorted(report.would_publish.items()):
+                print(f"would publish {iid}: {reason}")
+            publish = f", {len(report.would_publish)} to publish" if report.would_publish else ""
             print(
-                f"{len(report.would_run)} to run, {len(report.cached)} up to date", file=sys.stderr
+                f"{len(report.would_run)} to run{publish}, "
+                f"{len(report.cached) - len(report.would_publish)} up to date",
+                file=sys.stderr,
             )
         return
     for iid, err in sorted(report.failed.items()):
@@ -207,15 +224,21 @@ def status_cmd(
     ),
     project: Path = _PROJECT,
 ) -> None:
-    """Show each stage instance as up to date or stale (--why: what changed).
+    """Show each stage instance as up to date, stale or unpublished (--why: what changed).
 
-    A stale instance's reasons name the param, code, input or library version that changed.
+    A stale instance's reasons name the param, code, input or library version that changed; a
+    run recomputes it. An unpublished one is cached, but pipeline.lock or its published copy in
+    reports/ is not that result (a run that was killed, for one): a run only writes them. A
+    note on stderr says when the last run was interrupted.
     """
     check_lock(project)
     try:
         rows = _api().status(project=project, targets=tuple(targets or ()))
+        note = _api().interrupted(project=project)
     except _errors() as exc:
         fail(str(exc))
+    if note:
+        print(f"note: {note}", file=sys.stderr)
     if as_json:
         _emit_json([r.to_json() for r in rows])
         return
@@ -224,6 +247,43 @@ def status_cmd(
         if why and r.reasons:
             line += " (" + "; ".join(r.reasons) + ")"
         print(line)
+
+
+def verify_cmd(
+    as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
+    project: Path = _PROJECT,
+) -> None:
+    """Rehash every object pipeline.lock names, and every published copy; change nothing.
+
+    A run trusts large cached objects while their size, mtime and inode are unchanged, so a
+    flipped bit inside one is only seen when something reads it. verify reads them all. Each
+    problem is one line naming the file and the instance; exits 1 when there is one.
+    'strapcal run --verify' then recomputes what is corrupt and rewrites what differs.
+
+    Examples:
+    $ strapcal verify
+    $ strapcal verify || strapcal run --verify
+    """
+    check_lock(project)
+    try:
+        report = _api().verify(project=project)
+    except _errors() as exc:
+        fail(str(exc))
+    if as_json:
+        _emit_json(report.to_json())
+    else:
+        for line in report.problems:
+            print(f"bad {line}", file=sys.stderr)
+        print(
+            f"verified {report.objects} objects ({report.bytes / 1e6:.1f} MB) and "
+            f"{report.published} published copies: "
+            + (f"{len(report.problems)} problems" if report.problems else "all intact"),
+            file=sys.stderr,
+        )
+    if report.problems:
+        if not as_json:
+            print("run 'strapcal run --verify' to recompute and republish them", file=sys.stderr)
+        raise typer.Exit(1)
 
 
 def dag_cmd(
@@ -401,6 +461,7 @@ def register(app: typer.Typer) -> None:
         ("show", show_cmd),
         ("stages", stages_cmd),
         ("gc", gc_cmd),
+        ("verify", verify_cmd),
     ):
         app.command(name, help=help_text(fn.__doc__))(fn)
     app.add_typer(params_app, name="params")

@@ -55,6 +55,7 @@ __all__ = [
     "compact",
     "dump_lock",
     "expand",
+    "lock_holder",
     "lock_is_current",
     "profile_id",
     "project_lock",
@@ -251,6 +252,30 @@ def write_lock_text(root: Path, text: str, *, doc: Mapping[str, Any] | None = No
             json.dumps(mirror, separators=(",", ":")).encode(),
             sync=False,
         )
+
+
+def lock_holder(root: Path) -> str | None:
+    """The pid another process holding the project lock wrote, or ``None`` when it is free.
+
+    Read-only: the lock is tried with a shared, non-blocking ``flock`` that is released at once,
+    and a project without ``.strapcal/lock`` has no holder.
+    """
+    try:
+        fd = os.open(root / STATE_DIR / "lock", os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                return os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            except OSError:
+                return "?"
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
 
 
 @contextmanager

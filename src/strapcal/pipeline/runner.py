@@ -44,6 +44,7 @@ from strapcal.pipeline.lockfile import (
     check_lock,
     compact,
     dump_lock,
+    lock_holder,
     profile_id,
     project_lock,
     read_lock,
@@ -60,6 +61,8 @@ from strapcal.pipeline.store import (
     read_record,
     remove_stale_temp_files,
     sha256_bytes,
+    sha256_file,
+    stale_temp_files,
     write_record,
 )
 from strapcal.pipeline.worker import TaskResult, TaskSpec, execute_task
@@ -69,10 +72,15 @@ __all__ = [
     "Instance",
     "InstanceStatus",
     "RunReport",
+    "VerifyReport",
     "build_instances",
+    "interrupted_run",
+    "pending_writes",
+    "published_paths",
     "run_pipeline",
     "select",
     "status_pipeline",
+    "verify_pipeline",
 ]
 
 
@@ -525,6 +533,11 @@ class RunReport:
     #: :func:`strapcal.report.unit.certified_gaps`); the run then did not calibrate the unit
     incomplete: dict[str, str] = field(default_factory=dict)
     would_run: dict[str, str] = field(default_factory=dict)
+    #: (dry run) cached instance -> what the run would still write for it (lock entry,
+    #: published copies), e.g. after a run that was killed before it finished
+    would_publish: dict[str, str] = field(default_factory=dict)
+    #: (dry run) what an interrupted run left behind, see :func:`interrupted_run`
+    interrupted: str | None = None
     published: list[str] = field(default_factory=list)
     lock_written: bool = False
     dry_run: bool = False
@@ -552,6 +565,8 @@ class RunReport:
             "skipped": sorted(self.skipped),
             "incomplete": dict(sorted(self.incomplete.items())),
             "would_run": dict(sorted(self.would_run.items())),
+            "would_publish": dict(sorted(self.would_publish.items())),
+            "interrupted": self.interrupted,
             "published": sorted(self.published),
             "lock_written": self.lock_written,
             "wall_seconds": self.wall_seconds,
@@ -594,14 +609,55 @@ class _Progress:
             self.bar.stop()
 
 
+def published_paths(inst: Instance) -> dict[str, str]:
+    """Output name -> the project-relative path its published copy lives at."""
+    return {
+        out_name: template.format(unit=inst.unit) if inst.unit is not None else template
+        for out_name, template in inst.decl.publish.items()
+    }
+
+
+def pending_writes(
+    stat: StatCache,
+    inst: Instance,
+    key: str,
+    refs: Mapping[str, ObjectRef],
+    entry: Mapping[str, Any] | None,
+    *,
+    verify: bool = False,
+) -> list[str]:
+    """What a run would still write for an instance whose outputs are cached: its entry in
+    pipeline.lock and its published copies, when those on disk are not this result.
+
+    A run killed after computing an instance but before publishing and writing the lock leaves
+    exactly this behind; so does a result that is cached from before while the lock records
+    another one (a param changed and changed back).
+    """
+    out = []
+    if entry is None:
+        out.append("pipeline.lock has no entry for it")
+    elif entry.get("key") != key:
+        out.append(f"pipeline.lock records another result (key {str(entry.get('key'))[:12]})")
+    for out_name, rel in published_paths(inst).items():
+        digest = stat.hash(rel, verify=verify)
+        if digest != refs[out_name].hash:
+            what = "missing" if digest is None else "another result"
+            out.append(f"{rel} is not this output ({what})")
+    return out
+
+
 def _publish(
-    root: Path, stat: StatCache, inst: Instance, outs: Mapping[str, ObjectRef]
+    root: Path,
+    stat: StatCache,
+    inst: Instance,
+    outs: Mapping[str, ObjectRef],
+    *,
+    verify: bool = False,
 ) -> list[str]:
     done = []
-    for out_name, template in inst.decl.publish.items():
-        rel = template.format(unit=inst.unit) if inst.unit is not None else template
+    for out_name, rel in published_paths(inst).items():
         ref = outs[out_name]
-        if stat.hash(rel) == ref.hash:
+        if stat.hash(rel, verify=verify) == ref.hash:
             continue
         data = (root / ref.path).read_bytes()
         if sha256_bytes(data) != ref.hash:
@@ -634,6 +690,8 @@ def _write_lock(root: Path, stat: StatCache, doc: dict[str, Any]) -> bool:
         sig = [st.st_size, st.st_mtime_ns, st.st_ino]
     except FileNotFoundError:
         sig = None
+    if sig is None and not doc["instances"]:
+        return False  # nothing succeeded yet: no lock to write
     if (
         stat.extra.get("lock_digest") == digest
         and sig is not None
@@ -667,7 +725,8 @@ def _lock_doc(
     did not replace.
     """
     missing = not complete or any(iid not in new_entries for iid in instances)
-    old = (lock_old().get("instances", {}) or {}) if missing else {}
+    old_doc = lock_old() if missing else {}
+    old = old_doc.get("instances", {}) or {}
     entries = {}
     for iid in instances:
         if iid in new_entries:
@@ -677,6 +736,10 @@ def _lock_doc(
     if not complete:
         for iid, entry in old.items():
             entries.setdefault(iid, entry)
+        if old_doc and _same_entries(entries, old):
+            # nothing succeeded that the lock did not already hold: not even its header
+            # (library versions of this interpreter) changes
+            return dict(old_doc)
     return {
         "schema": LOCK_SCHEMA,
         "key_scheme": KEY_SCHEME,
@@ -685,6 +748,16 @@ def _lock_doc(
         "libraries": library_versions(),
         "instances": entries,
     }
+
+
+def _same_entries(new: Mapping[str, Any], old: Mapping[str, Any]) -> bool:
+    """Whether two lock entry maps hold the same results (keys and outputs per instance)."""
+    if set(new) != set(old):
+        return False
+    return all(
+        new[i].get("key") == old[i].get("key") and new[i].get("outputs") == old[i].get("outputs")
+        for i in new
+    )
 
 
 def run_pipeline(
@@ -698,6 +771,7 @@ def run_pipeline(
     dry_run: bool = False,
     keep_going: bool = False,
     quiet: bool = False,
+    verify: bool = False,
 ) -> RunReport:
     """Bring the selected instances up to date; see :func:`strapcal.api.run`."""
     t_start = time.perf_counter()
@@ -705,10 +779,12 @@ def run_pipeline(
     instances = build_instances(pipe)
     order, chosen = select(pipe, instances, targets)
     forced = chosen if force else set()
-    verified = chosen if targets else set()
+    # what the user named, or with --verify everything, is rehashed instead of trusted by stat
+    verified = set(order) if verify else chosen if targets else set()
     report = RunReport(dry_run=dry_run)
     root = pipe.root
     if dry_run:
+        report.interrupted = interrupted_run(pipe)
         stat = StatCache(root)
         fp_key = f"fingerprints_v{FINGERPRINT_CACHE_VERSION}"
         import_fingerprints(stat.extra.get(fp_key, {}))
@@ -733,6 +809,16 @@ def run_pipeline(
             if refs is not None:
                 outputs[iid] = refs
                 report.cached.append(iid)
+                pending = pending_writes(
+                    stat,
+                    inst,
+                    res.key,
+                    refs,
+                    lock["instances"].get(iid),
+                    verify=iid in verified,
+                )
+                if pending:
+                    report.would_publish[iid] = "; ".join(pending)
                 continue
             will_run.add(iid)
             if iid in forced:
@@ -948,7 +1034,13 @@ def run_pipeline(
                 if iid in outputs and iid in new_entries:
                     try:
                         report.published.extend(
-                            _publish(root, resolver.stat, instances[iid], outputs[iid])
+                            _publish(
+                                root,
+                                resolver.stat,
+                                instances[iid],
+                                outputs[iid],
+                                verify=iid in verified,
+                            )
                         )
                     except (OSError, ConfigError) as exc:
                         report.failed.setdefault(iid, f"publish failed: {exc}")
@@ -1000,6 +1092,33 @@ def _certificate_gaps(
 RUN_MARKER = "run-in-progress"
 
 
+def interrupted_run(pipe: Pipeline) -> str | None:
+    """One line on a run that did not finish, or ``None``.
+
+    A run leaves :data:`RUN_MARKER` behind only when it was killed (it removes the marker even
+    when a stage failed). Its finished instances are cached, but it published nothing and did
+    not write pipeline.lock, so reports/ and the lock may still be those of the run before; the
+    next run completes it. A run that holds the project lock right now is reported as running.
+    """
+    root = pipe.root
+    try:
+        pid = (root / STATE_DIR / RUN_MARKER).read_text().strip() or "?"
+    except (FileNotFoundError, UnicodeDecodeError):
+        return None
+    holder = lock_holder(root)
+    if holder is not None:
+        return f"a run (pid {holder}) is in progress; what it has not finished shows as stale"
+    temps = len(stale_temp_files(root, _written_folders(pipe)))
+    left = (
+        f"; it left {temps} unfinished temporary file{'s' if temps != 1 else ''}" if temps else ""
+    )
+    return (
+        f"the last run (pid {pid}) was interrupted before it finished: what it computed is "
+        f"cached, but it did not update reports/ or pipeline.lock{left}; "
+        "'strapcal run' completes it"
+    )
+
+
 def _written_folders(pipe: Pipeline) -> list[str]:
     """The folders a run writes into: ``stages/`` and the publish folders."""
     folders = {"stages"}
@@ -1017,7 +1136,9 @@ class InstanceStatus:
     """Status of one instance against the cache and pipeline.lock."""
 
     instance: str
-    state: str  # "up to date" | "stale"
+    #: "up to date"; "stale" (a run computes it); "unpublished" (cached, but pipeline.lock or
+    #: its published copies on disk are not this result: a run only writes them)
+    state: str
     reasons: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
@@ -1078,12 +1199,9 @@ def status_pipeline(pipe: Pipeline, *, targets: Iterable[str] = ()) -> list[Inst
             refs = _readonly_valid(resolver, res.record, verify=iid in verified, corrupt=corrupt)
         if refs is not None:
             outputs[iid] = refs
-            if entry is not None and entry.get("key") != res.key:
-                out.append(
-                    InstanceStatus(
-                        iid, "up to date", ("cached, but pipeline.lock records another key",)
-                    )
-                )
+            pending = pending_writes(stat, inst, res.key, refs, entry, verify=iid in verified)
+            if pending:
+                out.append(InstanceStatus(iid, "unpublished", tuple(pending)))
             else:
                 out.append(InstanceStatus(iid, "up to date"))
             continue
@@ -1117,3 +1235,79 @@ def _readonly_valid(
             return None
         refs[name] = ref
     return refs
+
+
+# ---------------------------------------------------------------------------------------- verify
+@dataclass
+class VerifyReport:
+    """What :func:`verify_pipeline` rehashed and what did not match."""
+
+    objects: int = 0
+    bytes: int = 0
+    published: int = 0
+    #: one line per problem, each naming the file and the instance
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "ok": self.ok,
+            "objects": self.objects,
+            "bytes": self.bytes,
+            "published": self.published,
+            "problems": list(self.problems),
+        }
+
+
+def verify_pipeline(pipe: Pipeline) -> VerifyReport:
+    """Rehash every object pipeline.lock names, and every published copy, ignoring the stat
+    cache; change nothing.
+
+    An object whose bytes no longer match its hash is corrupt; ``strapcal run --verify``
+    recomputes it (and republishes a copy that differs). An entry whose run record is gone
+    cannot be checked and is a problem too: the next run recomputes it.
+    """
+    root = pipe.root
+    lock = read_lock(root)
+    instances = build_instances(pipe)
+    report = VerifyReport()
+    for iid, entry in sorted(lock["instances"].items()):
+        rec = read_record(root, str(entry.get("key", "")))
+        if rec is None:
+            report.problems.append(
+                f"{iid}: its run record (.strapcal/runs/{str(entry.get('key', '?'))[:12]}...) "
+                "is missing, so its objects cannot be checked"
+            )
+            continue
+        for name, o in sorted(rec["outputs"].items()):
+            path = str(o["path"])
+            try:
+                digest = sha256_file(root / path)
+            except FileNotFoundError:
+                report.problems.append(f"{path}: missing (output {name!r} of {iid})")
+                continue
+            report.objects += 1
+            report.bytes += int(o["size"])
+            if digest != o["hash"]:
+                report.problems.append(
+                    f"{path}: corrupt, its bytes no longer match its hash (output {name!r} of {iid})"
+                )
+        inst = instances.get(iid)
+        if inst is None:
+            continue
+        for out_name, rel in published_paths(inst).items():
+            want = entry.get("outputs", {}).get(out_name)
+            try:
+                digest = sha256_file(root / rel)
+            except FileNotFoundError:
+                report.problems.append(f"{rel}: missing (published output {out_name!r} of {iid})")
+                continue
+            report.published += 1
+            if digest != want:
+                report.problems.append(
+                    f"{rel}: differs from output {out_name!r} of {iid} that pipeline.lock records"
+                )
+    return report

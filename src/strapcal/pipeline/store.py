@@ -31,6 +31,7 @@ import polars as pl
 __all__ = [
     "PARQUET_OPTIONS",
     "RECORD_SCHEMA",
+    "TRUST_STAT_MIN_BYTES",
     "ObjectRef",
     "StatCache",
     "atomic_write_bytes",
@@ -164,20 +165,25 @@ def atomic_write_bytes(path: Path, data: bytes, *, sync: bool = True) -> None:
         _fsync_dir(path.parent)
 
 
-def remove_stale_temp_files(root: Path, folders: Iterable[str]) -> int:
-    """Delete ``.tmp-*`` files left under ``folders`` (relative to ``root``) by a killed run.
-
-    Only safe while holding the project lock, when no other run can be writing. Returns the
-    number of files removed.
-    """
-    removed = 0
+def stale_temp_files(root: Path, folders: Iterable[str]) -> list[str]:
+    """The ``.tmp-*`` files under ``folders`` (relative to ``root``): what a killed run left."""
+    found: list[str] = []
     for folder in folders:
         for dirpath, _dirnames, filenames in os.walk(os.path.join(root, folder)):
-            for fname in filenames:
-                if fname.startswith(TMP_PREFIX):
-                    with contextlib.suppress(FileNotFoundError):
-                        os.unlink(os.path.join(dirpath, fname))
-                        removed += 1
+            found.extend(os.path.join(dirpath, f) for f in filenames if f.startswith(TMP_PREFIX))
+    return found
+
+
+def remove_stale_temp_files(root: Path, folders: Iterable[str]) -> int:
+    """Delete the :func:`stale_temp_files` under ``folders``; the number removed.
+
+    Only safe while holding the project lock, when no other run can be writing.
+    """
+    removed = 0
+    for path in stale_temp_files(root, folders):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+            removed += 1
     return removed
 
 
@@ -237,11 +243,21 @@ def write_record(
     atomic_write_bytes(record_path(root, key), canonical_json(rec).encode(), sync=False)
 
 
+#: Files smaller than this are re-hashed on every run even when their stat matches.
+#: The stat cache exists to spare a no-op run from reading the recordings and the tables and
+#: certificates derived from them (most of the bytes); the results a certificate or an export
+#: states (coefficients, covariances, residuals, calibration files, session descriptions) are
+#: small and are re-read every time, so a flipped byte in one is caught by the next run, not
+#: only by ``strapcal verify``. See docs/engine.md, "When a file is trusted without hashing".
+TRUST_STAT_MIN_BYTES = 64 * 1024
+
+
 class StatCache:
     """``(size, mtime_ns, inode) -> sha256`` for project files, so no-op runs skip hashing.
 
-    A file whose stat matches its entry is trusted to still hold the recorded bytes; anything
-    else is re-hashed. Worker-side reads of inputs always verify the full hash.
+    A file of at least :data:`TRUST_STAT_MIN_BYTES` whose stat matches its entry is trusted to
+    still hold the recorded bytes; a smaller file, or one whose stat changed, is re-hashed.
+    Worker-side reads of inputs always verify the full hash.
     """
 
     FILE = "statcache.json"
@@ -275,7 +291,12 @@ class StatCache:
             return None
         sig = [st.st_size, st.st_mtime_ns, st.st_ino]
         entry = self.entries.get(relpath)
-        if entry is not None and entry[:3] == sig and not verify:
+        if (
+            entry is not None
+            and entry[:3] == sig
+            and not verify
+            and st.st_size >= TRUST_STAT_MIN_BYTES
+        ):
             return str(entry[3])
         digest = sha256_file(self.root / relpath)
         if entry != [*sig, digest]:
