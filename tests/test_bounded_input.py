@@ -247,3 +247,42 @@ def test_pipeline_sample_rate_out_of_range_fails_fast(sim_project: Path, tmp_pat
     ), proc.stderr
     assert not (root / "pipeline.lock").exists()
     assert seconds < FAST_S
+
+
+@pytest.mark.parametrize(
+    ("steps", "pattern"),
+    [
+        (
+            "- {kind: static, duration_s: 1.0e+9, gravity: +z}",
+            r"steps\[0\]: duration_s 1000000000\.0 is outside 0 to 604800 s",
+        ),
+        (
+            "- {kind: static, duration_s: 2, gravity: +z, temperature_c: 1.0e+4}",
+            r"steps\[0\]: temperature_c 10000\.0 is outside -100 to 200 C",
+        ),
+        (
+            "- {kind: rate, duration_s: 2, rate_axis: +z, rate_dps: 1.0e+6}",
+            r"steps\[0\]: rate_dps 1000000\.0 is outside -20000 to 20000 deg/s",
+        ),
+        (  # a billion tilt steps: refused before one is built
+            "- sweep: {kind: static, axis: x, tilt_about: y, from_deg: -90, to_deg: 90, "
+            "step_deg: 1.8e-7, duration_s: 1}",
+            r"steps\[0\]: sweep from -90 to 90 by 1\.8e-07 has more than 10000 steps",
+        ),
+        (
+            "- repeat: {times: 100000000, steps: [{kind: static, duration_s: 1, gravity: +z}]}",
+            r"steps\[0\]: times 100000000 is more than 10000 repetitions",
+        ),
+        (  # nested repeats within each limit, too many together
+            "- repeat: {times: 200, steps: [{repeat: {times: 200, steps: "
+            "[{kind: static, duration_s: 1, gravity: +z}]}}]}",
+            r"steps\[0\]: the repeat makes 40000 steps, more than 10000",
+        ),
+    ],
+)
+def test_protocol_numbers_have_physical_ranges(tmp_path: Path, steps: str, pattern: str) -> None:
+    path = tmp_path / "odd.yaml"
+    path.write_text(f"name: odd\nversion: 1\nsteps:\n{steps}\n")
+    proc, seconds = _timed_cli(None, "protocols", "show", str(path))
+    _one_error_line(proc, re.escape(str(path)) + r".*" + pattern)
+    assert seconds < FAST_S

@@ -167,6 +167,29 @@ def _check_keys(entry: Mapping[str, Any], valid: Sequence[str], *, source: str, 
             raise _err(source, where, f"unknown key {key!r}{_did_you_mean(str(key), valid)}")
 
 
+#: Physical ranges of the protocol's numbers: key -> (lowest, highest, unit). A step is at most a
+#: week (a long Allan recording is hours), a rate within what any MEMS gyro or rate table
+#: reaches, a temperature within what a chamber holds.
+RANGES: dict[str, tuple[float, float, str]] = {
+    "duration_s": (0.0, 7 * 86400.0, "s"),
+    "soak_s": (0.0, 7 * 86400.0, "s"),
+    "rate_dps": (-20000.0, 20000.0, "deg/s"),
+    "from_dps": (-20000.0, 20000.0, "deg/s"),
+    "to_dps": (-20000.0, 20000.0, "deg/s"),
+    "step_dps": (0.0, 40000.0, "deg/s"),
+    "angle_deg": (-36000.0, 36000.0, "deg"),
+    "from_deg": (-360.0, 360.0, "deg"),
+    "to_deg": (-360.0, 360.0, "deg"),
+    "step_deg": (0.0, 720.0, "deg"),
+    "temperature_c": (-100.0, 200.0, "C"),
+    "temperatures_c": (-100.0, 200.0, "C"),
+}
+
+#: At most this many steps in one protocol (a sweep of a tiny step would otherwise build
+#: millions); the largest shipped protocol has a few hundred.
+MAX_STEPS = 10000
+
+
 def _number(value: Any, *, source: str, where: str, key: str, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _err(source, where, f"{key} must be a number, got {value!r}")
@@ -175,6 +198,10 @@ def _number(value: Any, *, source: str, where: str, key: str, positive: bool = F
         raise _err(source, where, f"{key} must be finite, got {value!r}")
     if positive and out <= 0:
         raise _err(source, where, f"{key} must be > 0, got {value!r}")
+    if key in RANGES:
+        low, high, unit = RANGES[key]
+        if not low <= out <= high:
+            raise _err(source, where, f"{key} {value!r} is outside {low:g} to {high:g} {unit}")
     return out
 
 
@@ -299,6 +326,13 @@ def _grid(start: float, stop: float, step: float, *, source: str, where: str) ->
         raise _err(source, where, f"sweep step must be > 0, got {step!r}")
     span = stop - start
     n_float = span / step
+    if n_float > MAX_STEPS:
+        raise _err(
+            source,
+            where,
+            f"sweep from {start:g} to {stop:g} by {step:g} has more than "
+            f"{MAX_STEPS} steps; use a larger step",
+        )
     n = round(n_float)
     if n < 0 or abs(n_float - n) > 1e-9:
         raise _err(
@@ -422,6 +456,8 @@ def _repeat(spec: Any, *, source: str, where: str) -> list[Step]:
         raise _err(source, where, "give exactly one of 'times' or 'temperatures_c'")
     if times is not None and (isinstance(times, bool) or not isinstance(times, int) or times < 1):
         raise _err(source, where, f"times must be a positive integer, got {times!r}")
+    if isinstance(times, int) and times > MAX_STEPS:
+        raise _err(source, where, f"times {times} is more than {MAX_STEPS} repetitions")
     setpoints: list[float | None]
     if temps is not None:
         if not isinstance(temps, list) or not temps:
@@ -437,6 +473,12 @@ def _repeat(spec: Any, *, source: str, where: str) -> list[Step]:
     inner = _expand(spec["steps"], source=source, where=f"{where}.repeat")
     if not inner:
         raise _err(source, where, "repeat has no steps")
+    if len(inner) * len(setpoints) > MAX_STEPS:
+        raise _err(
+            source,
+            where,
+            f"the repeat makes {len(inner) * len(setpoints)} steps, more than {MAX_STEPS}",
+        )
     out: list[Step] = []
     for k, setpoint in enumerate(setpoints):
         subst = {"{i}": str(k + 1), "{t}": "" if setpoint is None else f"{setpoint:g}"}
@@ -485,6 +527,8 @@ def _expand(entries: Any, *, source: str, where: str) -> list[Step]:
                 out.extend(_repeat(entry["repeat"], source=source, where=here))
         else:
             out.append(_plain_step(entry, source=source, where=here))
+        if len(out) > MAX_STEPS:
+            raise _err(source, here, f"the protocol has more than {MAX_STEPS} steps")
     return out
 
 
