@@ -89,6 +89,26 @@ def test_simulate_refuses_to_overwrite_unless_forced(tmp_path: Path) -> None:
     assert after.keys() == before.keys() and after != before
 
 
+def test_a_simulation_that_fails_part_way_writes_nothing(tmp_path: Path) -> None:
+    """The second protocol is too long for the rate: the first one's sessions, already
+    simulated, must not be left behind (nor the staging folder), in a new or an existing
+    datasets folder, with or without --force."""
+    fresh = tmp_path / "fresh"
+    bad = ["simulate", "-p", "ferraris", "-p", "thermal_plateaus", "--sample-rate", "2000"]
+    result = runner.invoke(app, [*bad, "--units", "2", str(fresh)])
+    assert result.exit_code != 0 and "thermal_plateaus" in result.output
+    assert not fresh.exists()
+    out = tmp_path / "d"
+    ok = ["simulate", "-p", "ferraris", "--units", "1", "--sample-rate", "50", str(out)]
+    assert runner.invoke(app, ok).exit_code == 0
+    before = _tree(out)
+    for extra in ([], ["--force"]):
+        result = runner.invoke(app, [*bad, "--units", "2", *extra, str(out)])
+        assert result.exit_code != 0, extra
+        assert _tree(out) == before, extra
+        assert sorted(p.name for p in out.iterdir()) == ["sim-0001"], extra
+
+
 def test_unknown_preset_or_protocol_writes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "none"
     result = runner.invoke(app, ["simulate", "--preset", "papr", str(out)])

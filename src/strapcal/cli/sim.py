@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import shutil
 import sys
+import tempfile
 import textwrap
 from pathlib import Path
 from typing import Annotated, Any
@@ -25,6 +28,11 @@ def _load_protocol(name: str) -> Any:
     if name.endswith((".yaml", ".yml")):
         return protocols.read(name)
     return protocols.get(name)
+
+
+def _remove_if_empty(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        path.rmdir()
 
 
 def _parse_temperatures(text: str | None) -> list[float]:
@@ -104,7 +112,9 @@ def simulate_cmd(
         unit_ids,
     )
     from strapcal.sim.fleet import MAX_REPEATS, MAX_UNITS
-    from strapcal.sim.io import write_session
+    from strapcal.sim.io import install_dir, write_session
+
+    stack = contextlib.ExitStack()
     from strapcal.sim.session import MAX_MOUNT_ERROR_DEG, check_sample_rate
 
     try:
@@ -164,6 +174,14 @@ def simulate_cmd(
         written: list[str] = []
         n_samples = 0
         console = Console(stderr=True)
+        # Sessions are written into a hidden staging folder and moved into place only when all
+        # of them are: a failure (a protocol too long for the rate, a full disk, Ctrl-C) leaves
+        # the datasets folder as it was.
+        if not out_dir.exists():
+            out_dir.mkdir(parents=True)
+            stack.callback(_remove_if_empty, out_dir)  # runs after the staging folder is gone
+        stage = Path(tempfile.mkdtemp(prefix=".tmp-simulate-", dir=out_dir))
+        stack.callback(shutil.rmtree, stage, ignore_errors=True)
         with Progress(
             TextColumn("[bold]simulate[/bold] {task.description}"),
             BarColumn(),
@@ -177,12 +195,20 @@ def simulate_cmd(
             for item in fleet:
                 meta = item.session.meta
                 progress.update(task, description=f"{meta.unit}/{meta.session}")
-                path = write_session(out_dir, item.session, force=force)
-                written.append(str(path))
+                staged = write_session(stage, item.session)
+                written.append(str(staged.relative_to(stage)))
                 n_samples += item.session.samples.height
                 progress.advance(task)
+        for rel in written:
+            install_dir(stage / rel, out_dir / rel)
+        stack.pop_all()
+        shutil.rmtree(stage, ignore_errors=True)
     except StrapcalError as exc:
+        stack.close()
         fail(str(exc))
+    except BaseException:
+        stack.close()
+        raise
     summary = {
         "preset": preset_obj.name,
         "protocols": [p.name for p in protos],

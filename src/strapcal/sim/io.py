@@ -72,6 +72,22 @@ def session_dir(root: str | Path, session: SimSession) -> Path:
     return Path(root) / session.meta.unit / session.meta.session
 
 
+def install_dir(src: Path, final: Path) -> None:
+    """Move the folder ``src`` to ``final`` (same file system), replacing a folder already there.
+
+    The old folder is moved aside first, so ``final`` is at every moment either the old folder
+    or the new one.
+    """
+    final.parent.mkdir(parents=True, exist_ok=True)
+    if final.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".old-{final.name}-", dir=final.parent))
+        os.replace(final, old / final.name)
+        os.replace(src, final)
+        shutil.rmtree(old)
+    else:
+        os.replace(src, final)
+
+
 def write_session(root: str | Path, session: SimSession, *, force: bool = False) -> Path:
     """Write ``session`` to ``root/<unit>/<session>/`` and return that folder.
 
@@ -104,13 +120,7 @@ def write_session(root: str | Path, session: SimSession, *, force: bool = False)
                 fh.write(data)
                 fh.flush()
                 os.fsync(fh.fileno())
-        if final.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".old-{final.name}-", dir=final.parent))
-            os.replace(final, old / final.name)
-            os.replace(tmp, final)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, final)
+        install_dir(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
