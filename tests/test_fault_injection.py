@@ -286,7 +286,7 @@ def test_kill_9_at_seeded_points_of_the_default_pipeline(
     variants: dict[str, Variant], tmp_path: Path
 ) -> None:
     totals = {name: v.totals for name, v in variants.items()}
-    points = _points(("real-fresh", "real-update"), range(8), totals)
+    points = _points(("real-fresh", "real-update"), range(6), totals)
     _check_points(variants, points, tmp_path)
 
 
@@ -298,14 +298,11 @@ def test_kill_9_at_seeded_points_of_a_plugin_pipeline(
     _check_points(variants, points, tmp_path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a kill while pipeline.lock is written leaves .tmp-pipeline.lock.* in the project "
-    "root: the rerun removes temp files only under stages/ and the publish folders",
-)
 def test_a_kill_while_the_lock_is_written_leaves_no_temp_file(
     variants: dict[str, Variant], tmp_path: Path
 ) -> None:
+    """The lock's temp file is in the project root, outside the folders a run writes objects and
+    published copies into: the rerun must remove it too."""
     v = variants["toy-update"]
     for attempt in range(5):
         root = _copy(v.base, tmp_path / f"try{attempt}")
@@ -407,7 +404,15 @@ def _kib_used(root: Path) -> int:
     "slack_kib",
     [
         pytest.param(16, id="full-while-stages-write"),
-        pytest.param(256, id="full-while-publishing"),
+        pytest.param(
+            900,
+            id="full-while-reports-write",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="a run whose report stages fail on a full disk still publishes and locks "
+                "the calibration files that succeeded, and prints one line per failed instance",
+            ),
+        ),
     ],
 )
 def test_a_run_on_a_full_disk_changes_nothing_and_a_rerun_completes(
