@@ -836,7 +836,7 @@ def run_pipeline(
         # (never trusted: objects are named by their hash). Clean those up before starting.
         marker = root / STATE_DIR / RUN_MARKER
         if marker.exists():
-            remove_stale_temp_files(root, _written_folders(pipe))
+            remove_stale_temp_files(root, _written_folders(pipe), shallow=_STATE_FOLDERS)
         marker.parent.mkdir(parents=True, exist_ok=True)
         marker.write_text(f"{os.getpid()}\n")
         stat = StatCache(root)
@@ -1108,7 +1108,7 @@ def interrupted_run(pipe: Pipeline) -> str | None:
     holder = lock_holder(root)
     if holder is not None:
         return f"a run (pid {holder}) is in progress; what it has not finished shows as stale"
-    temps = len(stale_temp_files(root, _written_folders(pipe)))
+    temps = len(stale_temp_files(root, _written_folders(pipe), shallow=_STATE_FOLDERS))
     left = (
         f"; it left {temps} unfinished temporary file{'s' if temps != 1 else ''}" if temps else ""
     )
@@ -1117,6 +1117,11 @@ def interrupted_run(pipe: Pipeline) -> str | None:
         f"cached, but it did not update reports/ or pipeline.lock{left}; "
         "'strapcal run' completes it"
     )
+
+
+#: Folders the driver writes single files into (pipeline.lock, the stat cache, run records):
+#: a killed run's temp files there are removed without walking the project.
+_STATE_FOLDERS = (".", STATE_DIR, f"{STATE_DIR}/runs")
 
 
 def _written_folders(pipe: Pipeline) -> list[str]:

@@ -165,22 +165,33 @@ def atomic_write_bytes(path: Path, data: bytes, *, sync: bool = True) -> None:
         _fsync_dir(path.parent)
 
 
-def stale_temp_files(root: Path, folders: Iterable[str]) -> list[str]:
-    """The ``.tmp-*`` files under ``folders`` (relative to ``root``): what a killed run left."""
+def stale_temp_files(
+    root: Path, folders: Iterable[str], *, shallow: Iterable[str] = ()
+) -> list[str]:
+    """The ``.tmp-*`` files a killed run left: under ``folders`` (relative to ``root``, walked
+    down) and directly in ``shallow`` (not walked: the project root holds the user's data)."""
     found: list[str] = []
     for folder in folders:
         for dirpath, _dirnames, filenames in os.walk(os.path.join(root, folder)):
             found.extend(os.path.join(dirpath, f) for f in filenames if f.startswith(TMP_PREFIX))
+    for folder in shallow:
+        try:
+            entries = list(os.scandir(os.path.join(root, folder)))
+        except FileNotFoundError:
+            continue
+        found.extend(e.path for e in entries if e.name.startswith(TMP_PREFIX) and e.is_file())
     return found
 
 
-def remove_stale_temp_files(root: Path, folders: Iterable[str]) -> int:
-    """Delete the :func:`stale_temp_files` under ``folders``; the number removed.
+def remove_stale_temp_files(
+    root: Path, folders: Iterable[str], *, shallow: Iterable[str] = ()
+) -> int:
+    """Delete the :func:`stale_temp_files`; the number removed.
 
     Only safe while holding the project lock, when no other run can be writing.
     """
     removed = 0
-    for path in stale_temp_files(root, folders):
+    for path in stale_temp_files(root, folders, shallow=shallow):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(path)
             removed += 1
