@@ -65,6 +65,7 @@ from strapcal.models import (
     acc_matrix,
     gyr_matrix,
 )
+from strapcal.noise.model import NoiseModel
 from strapcal.yamlsafe import safe_load
 
 __all__ = [
@@ -618,29 +619,47 @@ def from_imucal_json(
 
 
 def to_kalibr_yaml(
-    cal: Calibration, *, rate_hz: float, rostopic: str = "/imu0", assume_noise: bool = False
+    cal: Calibration,
+    *,
+    rate_hz: float,
+    rostopic: str = "/imu0",
+    assume_noise: bool = False,
+    noise_model: NoiseModel | None = None,
+    noise_source: str = "",
 ) -> str:
     """Kalibr ``imu.yaml``: noise densities and random walks (SI), topic and rate.
 
-    Every noise value comes from ``cal.noise``, the unit's measured noise model. Without one (or
-    with some of the four values missing) the export is refused, unless ``assume_noise``: the
-    missing values are then :data:`KALIBR_ASSUMED_NOISE`, each marked as assumed in the file.
+    The noise values come from ``noise_model`` where given (:class:`strapcal.noise.model.NoiseModel`,
+    e.g. the file ``strapcal noise -o`` writes, named ``noise_source``; its terms are in Kalibr's
+    units already: m/s^2/sqrt(Hz), m/s^3/sqrt(Hz), rad/s/sqrt(Hz), rad/s^2/sqrt(Hz)), else from
+    ``cal.noise``, the unit's measured noise. A value neither gives refuses the export, unless
+    ``assume_noise``: the missing values are then :data:`KALIBR_ASSUMED_NOISE`, each marked as
+    assumed in the file. Each line says where its value came from.
 
     Raises
     ------
     ConfigError
-        A value is not measured and ``assume_noise`` is false.
+        A value is not given and ``assume_noise`` is false.
     """
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ConfigError(f"kalibr export: --rate must be a positive number of Hz, got {rate_hz}")
     noise = dict(cal.noise or {})
+    tags = {k: "measured" for k in noise}
+    if noise_model is not None:
+        where = f" {noise_source}" if noise_source else ""
+        for key, value in noise_from_allan(noise_model).items():
+            noise[key] = value
+            sensor, term = _KALIBR_TERMS[key]
+            tags[key] = f"noise model{where} ({noise_model.sensor(sensor).source(term)})"
     assumed = [k for k in KALIBR_ASSUMED_NOISE if k not in noise]
     if assumed and not assume_noise:
         what = "no measured noise model" if not noise else f"no measured {assumed[0]}"
+        if noise_model is not None:
+            what = f"no {assumed[0]} in the noise model{where}"
         raise ConfigError(
             f"kalibr export: calibration {cal.unit}/{cal.session} has {what}; measure the "
-            "unit's noise (Allan analysis) or pass --assume-noise to write assumed values, "
-            "marked as such"
+            "unit's noise (strapcal noise on a long static recording, then --noise FILE) or "
+            "pass --assume-noise to write assumed values, marked as such"
         )
     lines = [
         f"# Kalibr IMU noise model exported by strapcal {cal.tool_version}".rstrip(),
@@ -653,8 +672,8 @@ def to_kalibr_yaml(
         )
     for key, example in KALIBR_ASSUMED_NOISE.items():
         val = noise.get(key, example)
-        tag = "  # assumed, not measured" if key in assumed else "  # measured"
-        lines.append(f"{key}: {val:.6e}{tag}")
+        tag = "assumed, not measured" if key in assumed else tags[key]
+        lines.append(f"{key}: {val:.6e}  # {tag}")
     lines.append(f"rostopic: {rostopic}")
     lines.append(f"update_rate: {float(rate_hz):.6g}")
     return "\n".join(lines) + "\n"
@@ -782,15 +801,31 @@ def temperature_model_of(thermal: Any, *, unit: str, method: str) -> dict[str, A
     return {"method": method, "rows": rows.to_dicts()}
 
 
-def noise_from_allan(results: Any) -> dict[str, float]:
-    """Kalibr noise densities from Allan results (:class:`strapcal.report.noise.AllanResult`).
+#: The noise-model term behind each Kalibr key.
+_KALIBR_TERMS: dict[str, tuple[Literal["acc", "gyr"], str]] = {
+    "accelerometer_noise_density": ("acc", "noise_density"),
+    "accelerometer_random_walk": ("acc", "random_walk"),
+    "gyroscope_noise_density": ("gyr", "noise_density"),
+    "gyroscope_random_walk": ("gyr", "random_walk"),
+}
 
-    The white-noise coefficient ``N`` (``random_walk``: deg/sqrt(h) for gyros, m/s/sqrt(h) for
-    accelerometers) is the continuous-time noise density Kalibr wants, converted to SI per
-    sqrt(Hz) and averaged over the axes. Kalibr's bias random walks (``K``, the +1/2 slope) are not
-    read off by that analysis, so a Kalibr export needs them measured otherwise (or
-    ``--assume-noise``).
+
+def noise_from_allan(results: Any) -> dict[str, float]:
+    """Kalibr noise values from a noise model, or noise densities from Allan results.
+
+    A :class:`strapcal.noise.model.NoiseModel` (``strapcal noise``, the ``noise.allan`` stage, a
+    noise-model file or a sensor model's datasheet section) gives all four Kalibr values it has:
+    the white noise densities ``N`` and the bias random walks ``K`` (its units are Kalibr's, so
+    no conversion; the triad value of per-axis terms, :meth:`~strapcal.noise.model.NoiseModel.kalibr`).
+
+    Allan results of the certificate (:class:`strapcal.report.noise.AllanResult`) give only the
+    densities: the white-noise coefficient ``N`` (``random_walk``: deg/sqrt(h) for gyros,
+    m/s/sqrt(h) for accelerometers) converted to SI per sqrt(Hz) and averaged over the axes;
+    that analysis does not fit ``K``, so a Kalibr export from it needs a noise model for the
+    random walks (or ``--assume-noise``).
     """
+    if isinstance(results, NoiseModel):
+        return results.kalibr()
     acc = [float(r.random_walk) / 60.0 for r in results if str(r.channel).startswith("acc")]
     gyr = [
         float(r.random_walk) / 60.0 * math.pi / 180.0

@@ -6,8 +6,8 @@
     ``session.yaml`` beside RAW, or RAW's ``unit`` column, and must match the calibration
     (otherwise nothing is written).
 ``strapcal export CAL|UNIT --format imucal|kalibr|strapcal|yaml -o OUT``
-    Write the calibration in another format (Kalibr needs ``--rate``, and a measured noise model
-    or ``--assume-noise``). ``UNIT`` reads the unit's calibration file the project's
+    Write the calibration in another format (Kalibr needs ``--rate``, and a noise model:
+    ``--noise FILE`` from ``strapcal noise -o``, the unit's measured noise, or ``--assume-noise``). ``UNIT`` reads the unit's calibration file the project's
     ``calibration.file`` stage wrote (``-C PROJECT``).
 ``strapcal import-cal FILE --unit U --session S --sensor-model M -o OUT``
     Convert an imucal JSON calibration into a strapcal calibration file.
@@ -178,14 +178,23 @@ def export_cmd(
             "as assumed in the file",
         ),
     ] = False,
+    noise: Annotated[
+        Path | None,
+        typer.Option(
+            "--noise",
+            metavar="FILE",
+            help="kalibr: noise densities and random walks from this noise-model file "
+            "(strapcal noise -o FILE)",
+        ),
+    ] = None,
     project: Annotated[
         Path | None, typer.Option("--project", "-C", metavar="DIR", help=PROJECT_HELP)
     ] = None,
 ) -> None:
     """Export a calibration as imucal JSON, Kalibr imu.yaml, or strapcal JSON/YAML.
 
-    Kalibr noise densities and random walks come only from the unit's measured noise model;
-    without one the export is refused unless --assume-noise.
+    Kalibr noise densities and random walks come from --noise FILE (strapcal noise -o FILE) or
+    the unit's measured noise; without them the export is refused unless --assume-noise.
     """
     from strapcal.calfile import (
         check_output_path,
@@ -202,6 +211,8 @@ def export_cmd(
         check_output_path(out)
         if fmt not in ("imucal", "kalibr", "strapcal", "json", "yaml"):
             fail(f"--format {fmt!r}: use imucal, kalibr, strapcal or yaml")
+        if noise is not None and fmt != "kalibr":
+            fail(f"--noise is the noise model of a kalibr export; it does not apply to {fmt}")
         if Path(cal).is_file():
             c = read_calibration(cal)
         else:
@@ -212,7 +223,16 @@ def export_cmd(
         elif fmt == "kalibr":
             if rate is None:
                 fail("kalibr export needs --rate (the IMU sample rate in Hz)")
-            text = to_kalibr_yaml(c, rate_hz=rate, rostopic=rostopic, assume_noise=assume_noise)
+            from strapcal.noise.model import load_noise_model
+
+            text = to_kalibr_yaml(
+                c,
+                rate_hz=rate,
+                rostopic=rostopic,
+                assume_noise=assume_noise,
+                noise_model=None if noise is None else load_noise_model(noise),
+                noise_source="" if noise is None else str(noise),
+            )
         elif fmt in ("strapcal", "json"):
             text = dumps_calibration(c)
         else:

@@ -60,7 +60,7 @@ from typing import Any, Literal, Protocol
 
 import yaml
 
-from strapcal.errors import ConfigError
+from strapcal.errors import ConfigError, FitError
 from strapcal.yamlsafe import load_document
 
 __all__ = [
@@ -506,16 +506,25 @@ def dump_noise_model(model: NoiseModel) -> str:
 
 
 class _Term(Protocol):
-    value: float | None
-    se: float | None
-    note: str
+    """What this module reads of a :class:`strapcal.noise.terms.NoiseTerm`."""
+
+    @property
+    def value(self) -> float | None: ...
+    @property
+    def se(self) -> float | None: ...
 
 
 class _Terms(Protocol):
-    noise_density: _Term
-    bias_instability: _Term
-    bias_instability_tau_s: _Term
-    random_walk: _Term
+    """What this module reads of a :class:`strapcal.noise.terms.NoiseTerms`."""
+
+    @property
+    def noise_density(self) -> _Term: ...
+    @property
+    def bias_instability(self) -> _Term: ...
+    @property
+    def bias_instability_tau_s(self) -> _Term: ...
+    @property
+    def random_walk(self) -> _Term: ...
 
 
 def _measured(terms: Sequence[_Terms] | None, sensor: Sensor, *, what: str) -> SensorNoise:
@@ -545,7 +554,14 @@ def _measured(terms: Sequence[_Terms] | None, sensor: Sensor, *, what: str) -> S
         per_axis = [p for p in per_axis if p[0] != "bias_instability_tau_s"]
         se = [p for p in se if p[0] != "bias_instability_tau_s"]
     for term, vals in per_axis:
-        _check_range(what, f"{sensor}.{term}", sensor, term, vals)
+        top = MAX_VALUE[sensor][term]
+        if max(vals) > top:
+            unit = UNITS[sensor][term]
+            raise FitError(
+                f"{what}: the measured {sensor} {term}, {max(vals):.3g} {unit}, is beyond any "
+                f"MEMS {_WHAT[sensor]} ({top:g}): the data are not in the units declared (check "
+                "the sensor model or raw units) or the unit was not still"
+            )
     return SensorNoise(
         **values,
         per_axis=tuple(per_axis),
@@ -559,6 +575,7 @@ def noise_model_from_terms(
     gyr_terms: Sequence[_Terms] | None,
     *,
     description: str = "",
+    what: str = "measured noise",
 ) -> NoiseModel:
     """The noise model measured on each axis (:class:`strapcal.noise.terms.NoiseTerms` of x, y, z).
 
@@ -568,13 +585,16 @@ def noise_model_from_terms(
     ``bias_instability_tau_s``), the three values and their standard errors are kept, and every
     term's source is ``measured``.
 
+    ``what`` names the data in messages.
+
     Raises
     ------
-    ConfigError
-        A measured value beyond :data:`MAX_VALUE` (the data were not in SI units).
+    FitError
+        A measured value beyond :data:`MAX_VALUE` (the data were not in SI units, or moved): a
+        model that its own file format would refuse is never made.
     """
     return NoiseModel(
-        acc=_measured(acc_terms, "acc", what=description or "measured noise"),
-        gyr=_measured(gyr_terms, "gyr", what=description or "measured noise"),
+        acc=_measured(acc_terms, "acc", what=what),
+        gyr=_measured(gyr_terms, "gyr", what=what),
         description=description,
     )
