@@ -404,15 +404,8 @@ def _kib_used(root: Path) -> int:
     "slack_kib",
     [
         pytest.param(16, id="full-while-stages-write"),
-        pytest.param(
-            900,
-            id="full-while-reports-write",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="a run whose report stages fail on a full disk still publishes and locks "
-                "the calibration files that succeeded, and prints one line per failed instance",
-            ),
-        ),
+        pytest.param(300, id="full-while-publishing"),
+        pytest.param(900, id="full-while-reports-write"),
     ],
 )
 def test_a_run_on_a_full_disk_changes_nothing_and_a_rerun_completes(
@@ -428,10 +421,15 @@ def test_a_run_on_a_full_disk_changes_nothing_and_a_rerun_completes(
     _resize(small_tmpfs, _kib_used(root) + slack_kib)
     before = _tree(root)
     proc = cli(root, *RUN)
-    line = proc.stderr.strip()
     assert proc.returncode != 0, "the run succeeded on a full disk"
-    assert "Traceback" not in line and "\n" not in line, line
-    assert "no space left" in line.lower() or "disk" in line.lower(), line
+    assert "Traceback" not in proc.stderr, proc.stderr
+    # one line for the failure (instances failing with the same error share it), naming the
+    # file that could not be written; at most one more saying nothing was published
+    errors = [ln for ln in proc.stderr.splitlines() if not ln.startswith("nothing published")]
+    assert len(errors) == 1, proc.stderr
+    line = errors[0]
+    assert "no space left" in line.lower(), line
+    assert re.search(r"/p/(stages|reports)/|pipeline\.lock", line), line
     after = _tree(root)
     kept = ("pipeline.lock", "reports/", "stages/")
     changed = sorted(  # new objects may stay in stages/: they are named by their hash

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -150,6 +151,9 @@ def run_cmd(
     Progress goes to stderr. Ctrl-C stops the run: finished stages stay cached and
     pipeline.lock is left as it was; the next run completes the rest.
 
+    A run that fails leaves reports/ and pipeline.lock as they were (what it finished stays
+    cached); with --keep-going it publishes and records what succeeded.
+
     Exits 1 when a stage failed, or when a unit's certificate has no coefficients of its
     certified method (one line per unit says why); with --keep-going every certificate is
     still written.
@@ -197,8 +201,23 @@ def run_cmd(
                 file=sys.stderr,
             )
         return
+    # one line per distinct error (the files it names aside): a full disk fails every
+    # instance writing at that moment; the line shows the first one's file
+    by_error: dict[str, tuple[str, list[str]]] = {}
     for iid, err in sorted(report.failed.items()):
-        print(f"failed {iid}: {one_line(err)}", file=sys.stderr)
+        line = one_line(err)
+        by_error.setdefault(re.sub(r"'[^']*'", "''", line), (line, []))[1].append(iid)
+    for line, iids in by_error.values():
+        more = f" and {len(iids) - 3} more" if len(iids) > 3 else ""
+        print(f"failed {', '.join(iids[:3])}{more}: {line}", file=sys.stderr)
+    if report.held_back:
+        n = len(report.held_back)
+        print(
+            f"nothing published: reports/ and pipeline.lock are as they were; {n} finished "
+            f"result{'s are' if n != 1 else ' is'} cached for the next run (--keep-going "
+            "publishes what succeeds)",
+            file=sys.stderr,
+        )
     for unit, why in sorted(report.incomplete.items()):
         print(f"not calibrated {unit}: {why}", file=sys.stderr)
     if not quiet:

@@ -32,6 +32,7 @@ dies, so a lock left by a killed run is never stale; the pid written into it is 
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
@@ -46,7 +47,13 @@ from typing import Any
 import yaml
 
 from strapcal.errors import ConfigError
-from strapcal.pipeline.store import STATE_DIR, atomic_write_bytes
+from strapcal.pipeline.store import (
+    STATE_DIR,
+    atomic_write_bytes,
+    discard_temp,
+    install_temp,
+    write_temp,
+)
 
 __all__ = [
     "LOCK_FILE",
@@ -241,17 +248,38 @@ def check_lock(root: Path) -> None:
     read_lock_text(text)
 
 
-def write_lock_text(root: Path, text: str, *, doc: Mapping[str, Any] | None = None) -> None:
-    """Atomically replace pipeline.lock (and its JSON mirror when ``doc``, the stored form that
-    ``text`` serialises, is given)."""
-    atomic_write_bytes(root / LOCK_FILE, text.encode("utf-8"))
+def stage_lock_text(root: Path, text: str) -> str:
+    """Write the new pipeline.lock to a temp file beside it (the step that can fail on a full
+    disk); :func:`install_lock` puts it in place."""
+    return write_temp(root / LOCK_FILE, text.encode("utf-8"))
+
+
+def install_lock(root: Path, tmp: str, *, doc: Mapping[str, Any] | None = None) -> None:
+    """Rename the staged lock ``tmp`` onto pipeline.lock, and write its JSON mirror when
+    ``doc`` (the stored form the text serialises) is given (a mirror that cannot be written
+    is dropped: it is only an accelerator)."""
+    install_temp(tmp, root / LOCK_FILE)
     if doc is not None:
         mirror = {"stat": _sig(root / LOCK_FILE), "doc": doc}
-        atomic_write_bytes(
-            root / STATE_DIR / _MIRROR,
-            json.dumps(mirror, separators=(",", ":")).encode(),
-            sync=False,
-        )
+        try:
+            atomic_write_bytes(
+                root / STATE_DIR / _MIRROR,
+                json.dumps(mirror, separators=(",", ":")).encode(),
+                sync=False,
+            )
+        except OSError:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(root / STATE_DIR / _MIRROR)
+
+
+def write_lock_text(root: Path, text: str, *, doc: Mapping[str, Any] | None = None) -> None:
+    """Atomically replace pipeline.lock (and its JSON mirror when ``doc`` is given)."""
+    tmp = stage_lock_text(root, text)
+    try:
+        install_lock(root, tmp, doc=doc)
+    except BaseException:
+        discard_temp(tmp)
+        raise
 
 
 def lock_holder(root: Path) -> str | None:

@@ -44,18 +44,21 @@ from strapcal.pipeline.lockfile import (
     check_lock,
     compact,
     dump_lock,
+    install_lock,
     lock_holder,
     profile_id,
     project_lock,
     read_lock,
+    stage_lock_text,
 )
-from strapcal.pipeline.lockfile import write_lock_text as _write_lock_text
 from strapcal.pipeline.store import (
     STATE_DIR,
     ObjectRef,
     StatCache,
     atomic_write_bytes,
     canonical_json,
+    discard_temp,
+    install_temp,
     object_relpath,
     parquet_bytes,
     read_record,
@@ -64,6 +67,7 @@ from strapcal.pipeline.store import (
     sha256_file,
     stale_temp_files,
     write_record,
+    write_temp,
 )
 from strapcal.pipeline.worker import TaskResult, TaskSpec, execute_task
 from strapcal.schemas import CONTRACT_VERSION
@@ -539,6 +543,9 @@ class RunReport:
     #: (dry run) what an interrupted run left behind, see :func:`interrupted_run`
     interrupted: str | None = None
     published: list[str] = field(default_factory=list)
+    #: instances that succeeded in a run that failed (without --keep-going): cached, but not
+    #: published nor recorded in pipeline.lock, which the failed run leaves as it was
+    held_back: list[str] = field(default_factory=list)
     lock_written: bool = False
     dry_run: bool = False
     wall_seconds: float = 0.0
@@ -568,6 +575,7 @@ class RunReport:
             "would_publish": dict(sorted(self.would_publish.items())),
             "interrupted": self.interrupted,
             "published": sorted(self.published),
+            "held_back": sorted(self.held_back),
             "lock_written": self.lock_written,
             "wall_seconds": self.wall_seconds,
         }
@@ -646,24 +654,43 @@ def pending_writes(
     return out
 
 
-def _publish(
+def _stage_copies(
     root: Path,
     stat: StatCache,
     inst: Instance,
     outs: Mapping[str, ObjectRef],
     *,
     verify: bool = False,
+) -> list[tuple[str, str, str]]:
+    """Write the published copies of ``inst`` that differ from its outputs to temp files:
+    ``(temp file, path, hash)`` each, for :func:`_install_copies`. A corrupted object is a
+    :class:`ConfigError`; a full disk an ``OSError``; either way no temp file is left."""
+    staged: list[tuple[str, str, str]] = []
+    try:
+        for out_name, rel in published_paths(inst).items():
+            ref = outs[out_name]
+            if stat.hash(rel, verify=verify) == ref.hash:
+                continue
+            data = (root / ref.path).read_bytes()
+            if sha256_bytes(data) != ref.hash:
+                raise ConfigError(
+                    f"cannot publish {rel}: object {ref.path} is corrupted; run again"
+                )
+            staged.append((write_temp(root / rel, data), rel, ref.hash))
+    except BaseException:
+        for tmp, _, _ in staged:
+            discard_temp(tmp)
+        raise
+    return staged
+
+
+def _install_copies(
+    root: Path, stat: StatCache, staged: Iterable[tuple[str, str, str]]
 ) -> list[str]:
     done = []
-    for out_name, rel in published_paths(inst).items():
-        ref = outs[out_name]
-        if stat.hash(rel, verify=verify) == ref.hash:
-            continue
-        data = (root / ref.path).read_bytes()
-        if sha256_bytes(data) != ref.hash:
-            raise ConfigError(f"cannot publish {rel}: object {ref.path} is corrupted; run again")
-        atomic_write_bytes(root / rel, data)
-        stat.remember(rel, ref.hash)
+    for tmp, rel, digest in staged:
+        install_temp(tmp, root / rel)
+        stat.remember(rel, digest)
         done.append(rel)
     return done
 
@@ -683,7 +710,11 @@ def _lock_digest(doc: Mapping[str, Any]) -> str:
     return sha256_bytes(canonical_json([head, body]).encode())
 
 
-def _write_lock(root: Path, stat: StatCache, doc: dict[str, Any]) -> bool:
+def _stage_lock(
+    root: Path, stat: StatCache, doc: dict[str, Any]
+) -> tuple[str, dict[str, Any], str] | None:
+    """Write the lock ``doc`` to a temp file: ``(temp file, stored form, digest)``, or ``None``
+    when pipeline.lock already holds it (or nothing succeeded and there is no lock yet)."""
     digest = _lock_digest(doc)
     try:
         st = os.stat(root / LOCK_FILE)
@@ -691,21 +722,33 @@ def _write_lock(root: Path, stat: StatCache, doc: dict[str, Any]) -> bool:
     except FileNotFoundError:
         sig = None
     if sig is None and not doc["instances"]:
-        return False  # nothing succeeded yet: no lock to write
+        return None  # nothing succeeded yet: no lock to write
     if (
         stat.extra.get("lock_digest") == digest
         and sig is not None
         and stat.extra.get("lock_stat") == sig
     ):
-        return False
+        return None
     stored = compact(doc)
-    text = dump_lock(stored, stored=True)
-    _write_lock_text(root, text, doc=stored)
+    return stage_lock_text(root, dump_lock(stored, stored=True)), stored, digest
+
+
+def _install_lock(root: Path, stat: StatCache, staged: tuple[str, dict[str, Any], str]) -> None:
+    tmp, stored, digest = staged
+    install_lock(root, tmp, doc=stored)
     st = os.stat(root / LOCK_FILE)
     stat.extra["lock_digest"] = digest
     stat.extra["lock_stat"] = [st.st_size, st.st_mtime_ns, st.st_ino]
     stat.dirty = True
-    return True
+
+
+class _Abort(Exception):
+    """Publishing stopped: every temp file is discarded and nothing is installed."""
+
+
+def _os_line(exc: OSError) -> str:
+    where = f"{exc.filename}: " if exc.filename else ""
+    return f"{where}{exc.strerror or exc}"
 
 
 def _lock_doc(
@@ -898,6 +941,7 @@ def run_pipeline(
                 progress.advance(instances[d].decl.name)
                 stack.extend((dd, d) for dd in instances[d].downstream)
 
+        finished = False
         try:
             with contextlib.ExitStack() as stack:
                 pool: Any = None
@@ -1026,37 +1070,77 @@ def run_pipeline(
                                         waiting.pop(cid, None)
                     if stop and not running:
                         break
+            finished = True
         finally:
             progress.stop()
             # never started because a failure stopped the run
             report.skipped.extend(i for i in order if i in waiting and i not in report.skipped)
-            for iid in order:
-                if iid in outputs and iid in new_entries:
-                    try:
-                        report.published.extend(
-                            _publish(
+            # A run that failed (without --keep-going) or was interrupted publishes nothing and
+            # leaves pipeline.lock as it was: what it finished stays cached for the next run.
+            # Otherwise every published copy and the lock are first written to temp files (a
+            # full disk fails here, changing nothing), then renamed into place.
+            record = finished and (keep_going or not report.failed)
+            copies: list[tuple[str, str, str]] = []
+            staged_lock = None
+            if record:
+                try:
+                    for iid in order:
+                        if iid not in outputs or iid not in new_entries:
+                            continue
+                        try:
+                            copies += _stage_copies(
                                 root,
                                 resolver.stat,
                                 instances[iid],
                                 outputs[iid],
                                 verify=iid in verified,
                             )
-                        )
-                    except (OSError, ConfigError) as exc:
-                        report.failed.setdefault(iid, f"publish failed: {exc}")
-                        new_entries.pop(iid, None)  # its published copies are not its outputs
-            report.incomplete = _certificate_gaps(root, instances, outputs)
-            lock_doc = _lock_doc(
-                lambda: read_lock(root), instances, new_entries, complete=not report.failed
-            )
-            report.lock_written = _write_lock(root, resolver.stat, lock_doc)
-            resolver.records.save(e["key"] for e in lock_doc["instances"].values())
-            fps = export_fingerprints()
-            if resolver.stat.extra.get(fp_key) != fps:
-                resolver.stat.extra[fp_key] = fps
-                resolver.stat.dirty = True
-            resolver.stat.save()
-        marker.unlink(missing_ok=True)  # reached only when the run was not interrupted
+                        except ConfigError as exc:  # a corrupted object: this instance fails
+                            report.failed.setdefault(iid, f"publish failed: {exc}")
+                            new_entries.pop(iid, None)  # its published copies are not its outputs
+                            if not keep_going:
+                                raise _Abort from None
+                        except OSError as exc:
+                            report.failed.setdefault(iid, f"publish failed: {_os_line(exc)}")
+                            raise _Abort from None
+                    lock_doc = _lock_doc(
+                        lambda: read_lock(root), instances, new_entries, complete=not report.failed
+                    )
+                    try:
+                        staged_lock = _stage_lock(root, resolver.stat, lock_doc)
+                    except OSError as exc:
+                        report.failed.setdefault(LOCK_FILE, _os_line(exc))
+                        raise _Abort from None
+                except _Abort:
+                    for tmp, _, _ in copies:
+                        discard_temp(tmp)
+                    copies, record = [], False
+            if finished:
+                report.incomplete = _certificate_gaps(root, instances, outputs)
+            if record:
+                report.published = _install_copies(root, resolver.stat, copies)
+                if staged_lock is not None:
+                    _install_lock(root, resolver.stat, staged_lock)
+                    report.lock_written = True
+                keep = [e["key"] for e in lock_doc["instances"].values()]
+            else:
+                old_entries = read_lock(root)["instances"]
+                report.held_back = sorted(
+                    iid
+                    for iid, e in new_entries.items()
+                    if old_entries.get(iid, {}).get("key") != e["key"]
+                )
+                keep = [e["key"] for e in old_entries.values()]
+                keep += [e["key"] for e in new_entries.values()]
+            # engine state: an accelerator; a full disk here costs the next run some hashing
+            with contextlib.suppress(OSError):
+                resolver.records.save(keep)
+                fps = export_fingerprints()
+                if resolver.stat.extra.get(fp_key) != fps:
+                    resolver.stat.extra[fp_key] = fps
+                    resolver.stat.dirty = True
+                resolver.stat.save()
+        marker.unlink(missing_ok=True)  # reached only when the run finished writing
     report.wall_seconds = time.perf_counter() - t_start
     return report
 
@@ -1113,8 +1197,8 @@ def interrupted_run(pipe: Pipeline) -> str | None:
         f"; it left {temps} unfinished temporary file{'s' if temps != 1 else ''}" if temps else ""
     )
     return (
-        f"the last run (pid {pid}) was interrupted before it finished: what it computed is "
-        f"cached, but it did not update reports/ or pipeline.lock{left}; "
+        f"the last run (pid {pid}) was interrupted (killed, or it could not write its results): "
+        f"what it computed is cached, but reports/ and pipeline.lock may not show it{left}; "
         "'strapcal run' completes it"
     )
 

@@ -35,6 +35,8 @@ __all__ = [
     "ObjectRef",
     "StatCache",
     "atomic_write_bytes",
+    "discard_temp",
+    "install_temp",
     "canonical_json",
     "check_schema",
     "object_relpath",
@@ -43,20 +45,13 @@ __all__ = [
     "sha256_bytes",
     "sha256_file",
     "write_record",
+    "write_temp",
 ]
 
 RECORD_SCHEMA = 1
 STATE_DIR = ".strapcal"
 TMP_PREFIX = ".tmp-"
 
-
-def _read_umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _read_umask()
 
 #: Fixed Parquet writer options (pyarrow): same frame -> same bytes.
 PARQUET_OPTIONS: dict[str, Any] = {
@@ -144,25 +139,49 @@ def _file_mode() -> int:
 _FILE_MODE = _file_mode()
 
 
-def atomic_write_bytes(path: Path, data: bytes, *, sync: bool = True) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same dir, fsync, rename)."""
+def write_temp(path: Path, data: bytes, *, sync: bool = True) -> str:
+    """Write ``data`` to a new temp file beside ``path`` (fsync'd when ``sync``) and return its
+    name; :func:`install_temp` moves it into place. Nothing is left behind on failure, and a
+    write error (a full disk) names ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX + path.name + ".", dir=path.parent)
     try:
-        os.fchmod(fd, _FILE_MODE)
-        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the usual permissions
+        os.fchmod(fd, _FILE_MODE)  # mkstemp creates 0600; give the usual permissions
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             if sync:
                 fh.flush()
                 os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
         raise
+    return tmp
+
+
+def install_temp(tmp: str, path: Path, *, sync: bool = True) -> None:
+    """Move the temp file ``tmp`` (from :func:`write_temp`) onto ``path`` (an atomic rename)."""
+    os.replace(tmp, path)
     if sync:
         _fsync_dir(path.parent)
+
+
+def discard_temp(tmp: str) -> None:
+    """Remove a temp file that will not be installed."""
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+
+
+def atomic_write_bytes(path: Path, data: bytes, *, sync: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the same dir, fsync, rename)."""
+    tmp = write_temp(path, data, sync=sync)
+    try:
+        install_temp(tmp, path, sync=sync)
+    except BaseException:
+        discard_temp(tmp)
+        raise
 
 
 def stale_temp_files(
