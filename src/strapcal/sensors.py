@@ -50,11 +50,18 @@ Any other sensor is described by a YAML file (:func:`load_sensor_model`,
       rails: {low: 0, high: 65535}
       range_dps: 390                   # rated full scale, deg/s
     temp_range_c: [-40, 85]            # rated operating temperature range, degC
+    noise:                             # optional: datasheet noise, SI units (see below)
+      acc: {noise_density: 3.9e-3}     # m/s^2/sqrt(Hz)
+      gyr: {noise_density: 8.7e-5, random_walk: 2.0e-6}   # rad/s/sqrt(Hz), rad/s^2/sqrt(Hz)
 
 ``rails`` with ``bits`` and ``signed`` are ``[-2^(bits-1), 2^(bits-1) - 1]`` (signed) or
 ``[0, 2^bits - 1]`` (unsigned); explicit ``low``/``high`` must satisfy ``low < high`` and contain
-every axis offset. Every error is one line naming the file and the field (unknown fields come
-with the closest allowed name).
+every axis offset. ``noise`` holds the ``acc``/``gyr`` sections of a noise-model file
+(:mod:`strapcal.noise.model`: ``noise_density``, ``bias_instability``,
+``bias_instability_tau_s``, ``random_walk``, each optional, a number or ``[x, y, z]``, SI units
+with the gyro in rad/s), read by the same parser; :attr:`SensorModel.noise` holds them (source
+``sensor model``), ``None`` without the section. Every error is one line naming the file and the
+field (unknown fields come with the closest allowed name).
 
 A session refers to its model by name (shipped) or by the path of such a file
 (:func:`resolve_sensor_model`); the SESSIONS table carries the model's document in
@@ -78,6 +85,7 @@ import yaml
 
 from strapcal.errors import ConfigError
 from strapcal.models import G0
+from strapcal.noise.model import NoiseModel, parse_noise_sections, sections_document
 from strapcal.yamlsafe import load_document
 
 if TYPE_CHECKING:
@@ -223,6 +231,8 @@ class SensorModel:
     ``acc_range_g`` and ``gyr_range_dps`` are the rated full scale (for nonlinearity in % FS).
     ``temp_range_c`` is the rated operating temperature range. ``source`` says where the model
     came from (``shipped`` or the file), for messages; it is not part of the model's identity.
+    ``noise`` is the file's datasheet noise section (:class:`strapcal.noise.model.NoiseModel`,
+    every term's source ``sensor model``), ``None`` without one (no shipped model has one).
     """
 
     name: str
@@ -233,6 +243,7 @@ class SensorModel:
     gyr_range_dps: float
     temp_range_c: tuple[float, float]
     source: str = field(default="shipped", compare=False)
+    noise: NoiseModel | None = None
 
     def acc_to_si(self, raw: Any) -> Any:
         """Nominal accelerometer conversion to m/s^2."""
@@ -327,7 +338,7 @@ def is_model_file(spec: str) -> bool:
 # ------------------------------------------------------------------------------ file schema
 
 _TOP_REQUIRED = ("name", "acc", "gyr", "temp_range_c")
-_TOP_OPTIONAL = ("schema", "description")
+_TOP_OPTIONAL = ("schema", "description", "noise")
 _GROUP_REQUIRED = {
     "acc": ("raw_unit", "offset", "scale", "range_g"),
     "gyr": ("raw_unit", "offset", "scale", "range_dps"),
@@ -502,6 +513,7 @@ def _parse(text: str | bytes, *, source: str, shipped_names: bool) -> SensorMode
         raise doc.fail("temp_range_c", f"must be two numbers [low, high] in degC, got {temps!r}")
     if not temps[0] < temps[1]:
         raise doc.fail("temp_range_c", f"must have low < high, got {temps!r}")
+    noise = _noise(doc)
     return SensorModel(
         name=name,
         description=description,
@@ -511,7 +523,20 @@ def _parse(text: str | bytes, *, source: str, shipped_names: bool) -> SensorMode
         gyr_range_dps=gyr_range,
         temp_range_c=(float(temps[0]), float(temps[1])),
         source=source,
+        noise=noise,
     )
+
+
+def _noise(doc: _Fields) -> NoiseModel | None:
+    """The ``noise`` section (datasheet values), parsed as a noise-model file's sections."""
+    if doc.doc.get("noise") is None:
+        return None
+    section = _Fields(doc.doc["noise"], source=doc.source, prefix="noise.")
+    section.keys((), ("acc", "gyr"))
+    acc, gyr = parse_noise_sections(
+        section.doc, source=doc.source, prefix="noise.", origin="sensor model"
+    )
+    return NoiseModel(acc=acc, gyr=gyr)
 
 
 def load_sensor_model(path: str | Path) -> SensorModel:
@@ -579,6 +604,8 @@ def dump_sensor_model(model: SensorModel) -> str:
         "gyr": _dump_group(model.gyr, "range_dps", model.gyr_range_dps),
         "temp_range_c": [_num(v) for v in model.temp_range_c],
     }
+    if model.noise is not None and not model.noise.empty:
+        doc["noise"] = sections_document(model.noise)
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
 
 
