@@ -155,7 +155,29 @@ def segment_means(seg: pl.DataFrame, sensor: Sensor) -> tuple[Array, Array]:
     mean = seg.select([f"mean_{c}" for c in cols]).to_numpy().astype(np.float64)
     std = seg.select([f"std_{c}" for c in cols]).to_numpy().astype(np.float64)
     n_eff = np.maximum(seg[neff].fill_null(1.0).to_numpy().astype(np.float64), 1.0)
+    flat = ~(std > 0)  # zero (or NaN) spread: a constant channel would get infinite weight
+    if np.any(flat):
+        rows, axes = np.nonzero(flat)
+        axis = cols[int(axes[0])]
+        bad = [int(r) for r in rows[axes == axes[0]]]
+        names = [_segment_name(seg, r) for r in bad[:4]] + (
+            [f"{len(bad) - 4} more"] if len(bad) > 4 else []
+        )
+        raise FitError(
+            f"{len(bad)} segment{'s' if len(bad) != 1 else ''} ({', '.join(names)}) "
+            f"{'have' if len(bad) != 1 else 'has'} zero spread on {axis}: the channel is "
+            "constant there (clipped at a rail, or stuck); declare the sensor's rails (a sensor "
+            "model, or --bits/--signed) so such segments are rejected as saturated, or leave "
+            "those poses out"
+        )
     return mean, std / np.sqrt(n_eff)[:, None]
+
+
+def _segment_name(seg: pl.DataFrame, row: int) -> str:
+    """``session/label`` (or ``session/#id``) of segment ``row`` for messages."""
+    rec = seg.row(row, named=True)
+    label = rec.get("label") or f"#{rec.get('segment_id', row)}"
+    return f"{rec['session']}/{label}" if rec.get("session") else str(label)
 
 
 @dataclass(frozen=True)
