@@ -68,6 +68,12 @@ such a session, checked on loading: a ``static`` first step (the initial rest), 
 The repetition count is only the nominal schedule; detection matches every pose of the recording
 (:mod:`strapcal.segment.detect`), so a pose count (``n_poses``) cannot be declared beside it.
 
+Declared tolerances
+-------------------
+``options: {tolerances: {pose_deg: 0.5, turn_deg: 2.0, rate_fraction: 1.0e-4}}`` declares how
+well the schedule holds its assumed geometry (:class:`~strapcal.protocols.model.Tolerances`);
+only these keys, each a finite number within :data:`RANGES`.
+
 Every error is a :class:`~strapcal.errors.ConfigError` with a one-line message naming the source,
 the entry (``steps[3]`` or ``steps[3].repeat.steps[1]``), the bad key or value and the fix.
 """
@@ -86,7 +92,7 @@ import yaml
 
 from strapcal.datasets import validate_id
 from strapcal.errors import ConfigError
-from strapcal.protocols.model import Protocol, Step, Vec3
+from strapcal.protocols.model import TOLERANCE_KEYS, Protocol, Step, Vec3
 from strapcal.yamlsafe import safe_load
 
 __all__ = [
@@ -183,6 +189,11 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "step_deg": (0.0, 720.0, "deg"),
     "temperature_c": (-100.0, 200.0, "C"),
     "temperatures_c": (-100.0, 200.0, "C"),
+    # declared tolerances (options.tolerances): a pose off by more than 10 deg, a turn by more
+    # than 30 deg or a rate by more than 10 % is not a tolerance but a different schedule
+    "pose_deg": (0.0, 10.0, "deg"),
+    "turn_deg": (0.0, 30.0, "deg"),
+    "rate_fraction": (0.0, 0.1, "(fraction)"),
 }
 
 #: At most this many steps in one protocol (a sweep of a tiny step would otherwise build
@@ -585,6 +596,21 @@ def _check_free_poses(options: Mapping[str, Any], steps: list[Step], *, source: 
             )
 
 
+def _check_tolerances(options: Mapping[str, Any], *, source: str) -> None:
+    """Validate ``options.tolerances`` (see :class:`strapcal.protocols.model.Tolerances`)."""
+    if "tolerances" not in options:
+        return
+    tol = options["tolerances"]
+    where = "options.tolerances"
+    if not isinstance(tol, Mapping):
+        raise _err(
+            source, where, f"must be a mapping like {{pose_deg: 0.5, turn_deg: 2}}, got {tol!r}"
+        )
+    _check_keys(tol, TOLERANCE_KEYS, source=source, where=where)
+    for key, value in tol.items():
+        _number(value, source=source, where=where, key=str(key))
+
+
 def _canonical(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {str(k): _canonical(value[k]) for k in sorted(value, key=str)}
@@ -655,6 +681,7 @@ def parse(yaml_text: str, *, source: str) -> Protocol:
     if not steps:
         raise _err(source, "steps", "a protocol needs at least one step")
     _check_free_poses(options, steps, source=source)
+    _check_tolerances(options, source=source)
     return Protocol(
         name=name,
         version=version,

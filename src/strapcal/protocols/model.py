@@ -21,6 +21,26 @@ then any number of poses joined by free rotations. Its steps are a nominal sched
 simulator records and the prompts show); detection takes every pose the recording has
 (:mod:`strapcal.protocols.loader` validates the shape, :mod:`strapcal.segment.detect` matches it).
 ``version`` is the protocol document's own version, bumped when its meaning changes.
+
+Declared tolerances
+-------------------
+A closed-form fit assumes its geometry exactly: each pose's gravity direction, each turn's axis
+and angle, each commanded rate. The option ``tolerances`` declares how well the schedule holds
+them (standard deviations; :class:`Tolerances`), and they enter the fits' covariance as model
+error (:mod:`strapcal.fit.uncertainty`)::
+
+    options: {tolerances: {pose_deg: 0.5, turn_deg: 2.0, rate_fraction: 1.0e-4}}
+
+``pose_deg``
+    Rms total angle of a pose's orientation error (the direction of gravity in the unit, and the
+    axis of a turn made from a pose), degrees; the simulator's ``mount_error_deg`` is the same
+    quantity. Each of the two tilts that move the gravity direction has ``pose_deg / sqrt(3)``.
+``turn_deg``
+    Standard deviation of a known hand turn's angle error, degrees.
+``rate_fraction``
+    Relative standard deviation of a commanded rate (a rate table's rate accuracy).
+
+A tolerance not declared is 0: the geometry is then taken as exact.
 """
 
 from __future__ import annotations
@@ -28,7 +48,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-__all__ = ["Protocol", "Step", "StepKind"]
+__all__ = ["TOLERANCE_KEYS", "Protocol", "Step", "StepKind", "Tolerances"]
+
+#: The keys of the ``tolerances`` option (see the module docstring).
+TOLERANCE_KEYS = ("pose_deg", "turn_deg", "rate_fraction")
 
 StepKind = Literal["static", "rate", "rotation"]
 
@@ -69,6 +92,22 @@ class Step:
 
 
 @dataclass(frozen=True, slots=True)
+class Tolerances:
+    """Declared accuracy of a schedule's assumed geometry (see the module docstring)."""
+
+    pose_deg: float = 0.0
+    turn_deg: float = 0.0
+    rate_fraction: float = 0.0
+
+    def describe(self) -> str:
+        """One line for notes and certificates."""
+        return (
+            f"declared tolerances: pose {self.pose_deg:g} deg rms, turn {self.turn_deg:g} deg, "
+            f"rate {self.rate_fraction:g} (fraction)"
+        )
+
+
+@dataclass(frozen=True, slots=True)
 class Protocol:
     """A named, versioned calibration schedule (see module docstring)."""
 
@@ -84,6 +123,12 @@ class Protocol:
     def free_poses(self) -> bool:
         """True for a free hand-held schedule (option ``free_poses``): any number of poses."""
         return self.options.get("free_poses") is True
+
+    @property
+    def tolerances(self) -> Tolerances:
+        """The declared :class:`Tolerances` (option ``tolerances``; 0 where not declared)."""
+        raw = self.options.get("tolerances") or {}
+        return Tolerances(**{k: float(raw[k]) for k in TOLERANCE_KEYS if k in raw})
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (used for canonical hashing and for embedding in session tables)."""

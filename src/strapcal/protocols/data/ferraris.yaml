@@ -10,6 +10,11 @@ description: >-
 sensor: both
 options:
   labels: [x_p, x_a, y_p, y_a, z_p, z_a, x_rot, y_rot, z_rot]
+  # Declared accuracy of the assumed geometry (model error in the covariance): a box set on a
+  # table by hand sits within a few tenths of a degree of axis-aligned (pose_deg: rms total angle
+  # of each pose's orientation error, also that of each turn's axis), and a turn made by hand
+  # ends within about two degrees of a full turn (turn_deg: standard deviation of its angle).
+  tolerances: {pose_deg: 0.5, turn_deg: 2.0}
 steps:
   - {kind: static, duration_s: 3, gravity: +x, label: x_p, prompt: Place the unit with +X up and keep it still}
   - {kind: static, duration_s: 3, gravity: -x, label: x_a, prompt: Place the unit with -X up (X down) and keep it still}

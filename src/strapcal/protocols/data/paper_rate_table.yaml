@@ -9,6 +9,9 @@ description: >-
 sensor: gyr
 options:
   rates_per_axis: 11
+  # A rate table holds its commanded rate to 1e-4 (rate_fraction: relative standard deviation of
+  # each rate) and the axis is mounted vertical to about 0.1 deg (pose_deg, rms total angle).
+  tolerances: {pose_deg: 0.1, rate_fraction: 1.0e-4}
 steps:
   - sweep: {kind: rate, axis: +x, from_dps: -150, to_dps: 150, step_dps: 30, duration_s: 2}
   - sweep: {kind: rate, axis: +y, from_dps: -150, to_dps: 150, step_dps: 30, duration_s: 2}

@@ -9,6 +9,9 @@ description: >-
 sensor: acc
 options:
   poses_per_axis: 37
+  # A tilt fixture (dividing head or indexed plate) sets each tilt to about 0.1 deg: pose_deg is
+  # the rms total angle of each pose's orientation error, model error in the per-axis fits.
+  tolerances: {pose_deg: 0.1}
 steps:
   - sweep: {kind: static, axis: x, tilt_about: y, from_deg: -90, to_deg: 90, step_deg: 5, duration_s: 1}
   - sweep: {kind: static, axis: y, tilt_about: x, from_deg: -90, to_deg: 90, step_deg: 5, duration_s: 1}
