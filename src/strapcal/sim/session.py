@@ -24,7 +24,9 @@ attitude that makes ``R^T e_z = g``; then a random **mount error** ``E`` (rotati
 ``mount_error_deg`` rms total angle) is applied, ``R = R_cmd E``, so the true gravity is
 ``E^T g``. Consecutive rate steps with the same spin axis and gravity share one mount (the rate is
 ramped directly between plateaus), as do consecutive static steps with the same gravity. Rate and
-rotation axes get the same mount error as the pose they start from. Poses with unknown gravity
+rotation axes get the same mount error as the pose they start from. A known rotation (hand turn)
+turns through its commanded angle plus a random **turn error** of standard deviation
+``turn_error_deg`` (0 by default: exact turns). Poses with unknown gravity
 (hand-held) are drawn uniformly at random; a free rotation step (no angle) is the slew to the
 next step's pose over the step's duration.
 
@@ -194,6 +196,8 @@ class SimOptions:
         Switch noise, quantisation, rail clipping, temperature dependence and gyro g-sensitivity.
     mount_error_deg
         Rms total angle of the random mount error of each new pose (0 for none).
+    turn_error_deg
+        Standard deviation of the angle error of each known rotation step (0 for none).
     gravity_m_s2
         Local gravity magnitude.
     slew_base_s, slew_rate_dps
@@ -218,6 +222,7 @@ class SimOptions:
     thermal: bool = True
     g_sensitivity: bool = False
     mount_error_deg: float = 0.5
+    turn_error_deg: float = 0.0
     gravity_m_s2: float = G0
     slew_base_s: float = 0.3
     slew_rate_dps: float = 90.0
@@ -232,6 +237,7 @@ class SimOptions:
     def __post_init__(self) -> None:
         checks = (
             ("mount_error_deg", 0 <= self.mount_error_deg <= MAX_MOUNT_ERROR_DEG),
+            ("turn_error_deg", 0 <= self.turn_error_deg <= MAX_MOUNT_ERROR_DEG),
             ("gravity_m_s2", self.gravity_m_s2 > 0),
             ("slew_base_s", self.slew_base_s > 0),
             ("slew_rate_dps", self.slew_rate_dps > 0),
@@ -544,8 +550,11 @@ def _plan(
             plan.mount_key = None
             axis = plan.mount_err.T @ np.asarray(step.rate_axis, dtype=np.float64)
             axis /= np.linalg.norm(axis)
+            turned = float(step.angle_deg)
+            if options.turn_error_deg > 0:  # drawn only when asked: other sessions unchanged
+                turned += float(plan.rng_mount.standard_normal()) * options.turn_error_deg
             st.mount, st.mount_error_deg = plan.mount, plan.mount_err_deg
-            st.axis, st.angle_deg = axis, float(step.angle_deg)
+            st.axis, st.angle_deg = axis, turned
             st.pieces.append(
                 plan.add(
                     _Piece(
@@ -553,7 +562,7 @@ def _plan(
                         step.duration_s,
                         plan.r,
                         axis,
-                        theta=float(step.angle_deg) * _RAD,
+                        theta=turned * _RAD,
                         step=i,
                         setpoint=sp,
                     )
