@@ -33,7 +33,7 @@ from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError, FitError
 from strapcal.fit.triad import TriadFit, norm_residual_keep
 from strapcal.models import ACC_PARAMS, GYR_PARAMS
-from strapcal.protocols.model import Protocol
+from strapcal.protocols.model import Protocol, Tolerances
 from strapcal.schemas import ACC, AXES, GYR
 from strapcal.segment.select import usable_segments
 
@@ -423,7 +423,8 @@ def ferraris(
             f"({len(sections)} of 9 found); check the recording follows the protocol's order"
         )
     kw: dict[str, Any] = {
-        "site": site, "sample_rate_hz": sample_rate_hz, "angle_tol": angle_tol, "what": what
+        "site": site, "sample_rate_hz": sample_rate_hz, "angle_tol": angle_tol, "what": what,
+        "tolerances": protocol.tolerances,
     }  # fmt: skip
     if acc_conversion is not None and gyr_conversion is not None:
         return _ferraris_fit(
@@ -467,6 +468,7 @@ def _ferraris_fit(
     site: Site,
     sample_rate_hz: float,
     angle_tol: float,
+    tolerances: Tolerances,
     what: str,
 ) -> tuple[SensorResult, SensorResult]:
     from strapcal.fit.ferraris import FERRARIS_POSES, FERRARIS_ROTATIONS, fit_ferraris
@@ -483,6 +485,8 @@ def _ferraris_fit(
             g_local=site.gravity,
             expected_angle_deg=angle,
             angle_tol=angle_tol,
+            pose_tol_deg=tolerances.pose_deg,
+            turn_tol_deg=tolerances.turn_deg,
         )
     except FitError as exc:
         raise FitError(f"{what}: {exc}") from None
@@ -507,6 +511,7 @@ def _ferraris_fit(
             {n: ok[j] for j, n in enumerate(names)},
         )
 
+    acc_idx = [int(i) for i in np.flatnonzero(acc_obs)]
     a_p, a_s, a_o = table(ACC_PARAMS, fit.acc_params, fit.acc_se, acc_obs)
     g_p, g_s, g_o = table(GYR_PARAMS, fit.gyr_params, fit.gyr_se, np.ones(12, dtype=bool))
     acc = SensorResult(
@@ -520,14 +525,20 @@ def _ferraris_fit(
             kind="norm",
             rms_before=float(np.sqrt(np.mean(norm_before**2))),
             rms_after=float(np.sqrt(np.mean(norm_after**2))),
-            chi2_reduced=None,
+            chi2_reduced=fit.acc_misfit.chi2_reduced,
             rank=int(acc_obs.sum()),
             condition_number=float(np.linalg.cond(fit.acc_box)),
             n_iter=1,
             converged=None,
         ),
         conversion=acc_conversion,
-        notes=("closed form over the six poses; S_nl not observable (held at 0)",),
+        cov=fit.cov[np.ix_(acc_idx, acc_idx)],
+        cov_names=tuple(ACC_PARAMS[i] for i in acc_idx),
+        notes=(
+            "closed form over the six poses; S_nl not observable (held at 0)",
+            fit.acc_misfit.note(),
+            f"model error: pose tolerance {tolerances.pose_deg:g} deg rms in the covariance",
+        ),
         temp_c=temp,
     )
     gyr = SensorResult(
@@ -541,15 +552,20 @@ def _ferraris_fit(
             kind="rotation_angle_deg",
             rms_before=float(np.sqrt(np.mean((angles - angle) ** 2))),
             rms_after=None,
-            chi2_reduced=None,
+            chi2_reduced=fit.gyr_misfit.chi2_reduced,
             rank=12,
             condition_number=float(np.linalg.cond(fit.gyr_box)),
             n_iter=1,
             converged=None,
         ),
         conversion=gyr_conversion,
+        cov=fit.cov[12:, 12:],
+        cov_names=GYR_PARAMS,
         notes=(
-            "closed form: three rotations determine the 3x3 gyro map exactly (no residual)",
+            "closed form: three rotations determine the 3x3 gyro map exactly (no residual, zero "
+            f"degrees of freedom): its se holds the noise and the declared turn tolerance "
+            f"{tolerances.turn_deg:g} deg and pose tolerance {tolerances.pose_deg:g} deg",
+            fit.gyr_misfit.note(),
             "integrated angles "
             + ", ".join(f"{k} {fit.angles_deg[k]:.2f}" for k in FERRARIS_ROTATIONS)
             + f" deg (expected {angle:.0f}) at {sample_rate_hz:.6g} Hz",

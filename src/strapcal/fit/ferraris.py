@@ -35,8 +35,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from strapcal.errors import FitError
 from strapcal.fit.ellipsoid import affine_to_acc_params
+from strapcal.fit.uncertainty import (
+    Misfit,
+    linearised_covariance,
+    residual_misfit,
+    tilt_directions,
+)
 from strapcal.models import ACC_PARAMS, ACC_UOM, G0, GYR_PARAMS, GYR_UOM
 from strapcal.schemas import COEFFICIENTS
+from strapcal.segment.stats import effective_sample_sizes
 
 __all__ = [
     "FERRARIS_POSES",
@@ -51,6 +58,7 @@ __all__ = [
 Array = NDArray[np.float64]
 FERRARIS_POSES = ("x_p", "x_a", "y_p", "y_a", "z_p", "z_a")
 FERRARIS_ROTATIONS = ("x_rot", "y_rot", "z_rot")
+_RAD = math.pi / 180.0
 
 
 def rl_decompose(t: ArrayLike) -> tuple[Array, Array]:
@@ -125,6 +133,14 @@ class FerrarisFit:
     acc_scale: Array
     gyr_offset: Array
     gyr_scale: Array
+    #: covariance of the 24 parameters (acc then gyr; noise + model error, misfit-inflated)
+    cov: Array
+    se_noise: Array  # (24,) noise only, before the misfit rule
+    se_model: Array  # (24,) the declared tolerances alone
+    acc_misfit: Misfit
+    gyr_misfit: Misfit
+    pose_tol_deg: float
+    turn_tol_deg: float
 
     def to_coefficients(
         self, *, unit: str, session: str, temp_c: float | None = None
@@ -165,6 +181,8 @@ def fit_ferraris(
     acc_scale: ArrayLike = (G0, G0, G0),
     gyr_offset: ArrayLike = (0.0, 0.0, 0.0),
     gyr_scale: ArrayLike = (1.0, 1.0, 1.0),
+    pose_tol_deg: float = 0.0,
+    turn_tol_deg: float = 0.0,
 ) -> FerrarisFit:
     """Ferraris calibration from one recording (see the module docstring).
 
@@ -185,6 +203,12 @@ def fit_ferraris(
     acc_offset, acc_scale, gyr_offset, gyr_scale
         The nominal per-axis conversion the Eq. (14)/(15) parameters are expressed against
         (defaults: data already in m/s^2 and deg/s).
+    pose_tol_deg, turn_tol_deg
+        Declared accuracy of the assumed geometry (:class:`strapcal.protocols.model.Tolerances`):
+        rms total angle of each pose's (and each turn axis') orientation error, and the standard
+        deviation of each turn's angle, deg. They enter the covariance as model error; the
+        misfit rule then judges the residuals against noise + model error (``acc_misfit``,
+        ``gyr_misfit``; see :func:`_uncertainty`).
     """
     a = np.asarray(acc, dtype=np.float64)
     w = np.asarray(gyr, dtype=np.float64)
@@ -206,9 +230,6 @@ def fit_ferraris(
 
     pose_a = {k: a[rng(k)].mean(axis=0) for k in FERRARIS_POSES}
     pose_g = {k: w[rng(k)].mean(axis=0) for k in FERRARIS_POSES}
-    pose_sd = np.array(
-        [a[rng(k)].std(axis=0, ddof=1) / math.sqrt(a[rng(k)].shape[0]) for k in FERRARIS_POSES]
-    )
 
     up = np.column_stack([pose_a[f"{ax}_p"] for ax in "xyz"])
     down = np.column_stack([pose_a[f"{ax}_a"] for ax in "xyz"])
@@ -246,41 +267,21 @@ def fit_ferraris(
     gyr_box = w_s / expected_angle_deg  # C = K_g R_g
     w_plat = q_rot.T @ np.linalg.inv(gyr_box)  # platform frame
     gyr_p = affine_to_gyr_params(w=w_plat, center=b_g, offset=gyr_offset, scale=gyr_scale)
-    # standard errors: first-order propagation of white sample noise through the closed forms
-    # (pose means, raw rotation sums, gyro bias); band-limited noise makes them optimistic
-    lens = {k: sections[k][1] - sections[k][0] for k in FERRARIS_POSES + FERRARIS_ROTATIONS}
-    sums = np.column_stack([w[rng(k)].sum(axis=0) for k in FERRARIS_ROTATIONS]) / sample_rate_hz
-    n_rot = np.array([lens[k] for k in FERRARIS_ROTATIONS], dtype=np.float64)
-    x0 = np.concatenate(
-        [np.concatenate([pose_a[k] for k in FERRARIS_POSES]), sums.reshape(-1), b_g]
+    unc = _uncertainty(
+        a=a,
+        w=w,
+        rng=rng,
+        pose_a=pose_a,
+        pose_g=pose_g,
+        b_g=b_g,
+        sample_rate_hz=sample_rate_hz,
+        g_local=g_local,
+        expected_angle_deg=expected_angle_deg,
+        pose_tol_deg=pose_tol_deg,
+        turn_tol_deg=turn_tol_deg,
+        conv=(acc_offset, acc_scale, gyr_offset, gyr_scale),
     )
-
-    def closed_form(xv: Array) -> Array:
-        pa = xv[:18].reshape(6, 3)
-        a_box = (pa[0::2].T - pa[1::2].T) / (2.0 * g_local)
-        qq, ll = rl_decompose(np.linalg.inv(a_box))
-        pa_ = affine_to_acc_params(t=ll, center=pa.mean(axis=0), offset=acc_offset, scale=acc_scale)
-        ws = xv[18:27].reshape(3, 3) - np.outer(xv[27:30], n_rot) / sample_rate_hz
-        wp = qq.T @ np.linalg.inv(ws / expected_angle_deg)
-        pg_ = affine_to_gyr_params(w=wp, center=xv[27:30], offset=gyr_offset, scale=gyr_scale)
-        return np.concatenate([pa_, pg_])
-
-    sd_w = static.std(axis=0, ddof=1)
-    var_x = np.concatenate(
-        [
-            np.concatenate([pose_sd[i] ** 2 for i in range(6)]),
-            (np.outer(sd_w**2, n_rot) / sample_rate_hz**2).reshape(-1),
-            sd_w**2 / static.shape[0],
-        ]
-    )
-    base = closed_form(x0)
-    jac = np.zeros((24, x0.size))
-    for j in range(x0.size):
-        h = 1e-6 * max(abs(x0[j]), 1.0)
-        e = np.zeros(x0.size)
-        e[j] = h
-        jac[:, j] = (closed_form(x0 + e) - base) / h
-    se_all = np.sqrt((jac**2) @ var_x)
+    se_all = np.sqrt(np.diag(unc.cov))
     acc_se = np.where(acc_obs, se_all[:12], np.nan)
     gyr_se = se_all[12:]
     return FerrarisFit(
@@ -300,6 +301,148 @@ def fit_ferraris(
         acc_scale=np.asarray(acc_scale, dtype=np.float64),
         gyr_offset=np.asarray(gyr_offset, dtype=np.float64),
         gyr_scale=np.asarray(gyr_scale, dtype=np.float64),
+        cov=unc.cov,
+        se_noise=np.sqrt(np.diag(unc.cov_noise)),
+        se_model=np.sqrt(np.diag(unc.cov_model)),
+        acc_misfit=unc.acc_misfit,
+        gyr_misfit=unc.gyr_misfit,
+        pose_tol_deg=float(pose_tol_deg),
+        turn_tol_deg=float(turn_tol_deg),
+    )
+
+
+#: Gravity direction of each Ferraris pose in the box frame (``_p``: that axis up).
+POSE_DIRECTIONS = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64
+)
+
+
+@dataclass(frozen=True)
+class _Uncertainty:
+    cov: Array  # (24, 24): acc then gyr parameters; noise + model error, misfit-inflated
+    cov_noise: Array
+    cov_model: Array
+    acc_misfit: Misfit
+    gyr_misfit: Misfit
+
+
+def _uncertainty(
+    *,
+    a: Array,
+    w: Array,
+    rng: Any,
+    pose_a: dict[str, Array],
+    pose_g: dict[str, Array],
+    b_g: Array,
+    sample_rate_hz: float,
+    g_local: float,
+    expected_angle_deg: float,
+    pose_tol_deg: float,
+    turn_tol_deg: float,
+    conv: tuple[ArrayLike, ArrayLike, ArrayLike, ArrayLike],
+) -> _Uncertainty:
+    """Covariance of the 24 Ferraris parameters: noise, model error and the misfit rule.
+
+    The closed form is written for an assumed geometry ``delta`` (21 numbers: two tilts of each
+    pose's gravity direction, two tilts of each turn's axis, rad, and each turn's angle error,
+    deg); at ``delta = 0`` it is the estimate itself (the balanced six-pose least squares is
+    ``A[:, j] = (u_j+ - u_j-) / 2g``, ``b`` the mean). Noise: white-or-correlated sample noise
+    through the pose means (``std / sqrt(n_eff)``), the raw turn sums and the gyro bias. Model
+    error: the declared tolerances through ``d estimate / d delta``
+    (:func:`strapcal.fit.uncertainty.linearised_covariance`). Misfit: the accelerometer's
+    norm residual over the six poses and the gyro's rest level per pose against the common bias,
+    each whitened by its own noise + model-error budget (:func:`residual_misfit`); an
+    accelerometer misfit inflates everything that comes from the poses, a gyro one the bias term.
+    """
+    acc_offset, acc_scale, gyr_offset, gyr_scale = conv
+    n_rot = np.array([rng(k).stop - rng(k).start for k in FERRARIS_ROTATIONS], dtype=np.float64)
+    sums = np.column_stack([w[rng(k)].sum(axis=0) for k in FERRARIS_ROTATIONS]) / sample_rate_hz
+    n_pose = np.array([rng(k).stop - rng(k).start for k in FERRARIS_POSES], dtype=np.float64)
+    neff_a = np.array([effective_sample_sizes(a[rng(k)]) for k in FERRARIS_POSES])
+    neff_g = np.array([effective_sample_sizes(w[rng(k)]) for k in FERRARIS_POSES])
+    var_pa = np.array([a[rng(k)].var(axis=0, ddof=1) for k in FERRARIS_POSES]) / neff_a
+    sd_pg = np.array([w[rng(k)].std(axis=0, ddof=1) for k in FERRARIS_POSES])
+    var_pg = sd_pg**2 / neff_g
+    # a turn's raw sum: the rest noise over its samples, with the poses' correlation time
+    tau_g = np.mean(n_pose[:, None] / neff_g, axis=0)
+    var_sum = np.outer(np.mean(sd_pg**2, axis=0) * tau_g, n_rot) / sample_rate_hz**2
+    # b_g is the mean of all static samples: the pose means weighted by their lengths
+    wts = np.repeat(n_pose[:, None], 3, axis=1)
+    var_bg = np.sum(wts**2 * var_pg, axis=0) / np.sum(wts, axis=0) ** 2
+
+    def estimate(xv: Array, delta: Array) -> Array:
+        pa = xv[:18].reshape(6, 3)
+        dirs = tilt_directions(POSE_DIRECTIONS, delta[:12].reshape(6, 2))
+        design = np.column_stack([g_local * dirs, np.ones(6)])
+        coef = np.linalg.lstsq(design, pa, rcond=None)[0]  # rows: A^T (3), b (1)
+        qq, ll = rl_decompose(np.linalg.inv(coef[:3].T))
+        pa_ = affine_to_acc_params(t=ll, center=coef[3], offset=acc_offset, scale=acc_scale)
+        ws = xv[18:27].reshape(3, 3) - np.outer(xv[27:30], n_rot) / sample_rate_hz
+        axes = tilt_directions(np.eye(3), delta[12:18].reshape(3, 2))
+        turns = axes.T * (expected_angle_deg + delta[18:21])[None, :]  # columns alpha_j n_j
+        wp = qq.T @ np.linalg.inv(ws @ np.linalg.inv(turns))
+        pg_ = affine_to_gyr_params(w=wp, center=xv[27:30], offset=gyr_offset, scale=gyr_scale)
+        return np.concatenate([pa_, pg_])
+
+    def norm_residual(xv: Array, delta: Array) -> Array:
+        pa = xv[:18].reshape(6, 3)
+        dirs = tilt_directions(POSE_DIRECTIONS, delta[:12].reshape(6, 2))
+        design = np.column_stack([g_local * dirs, np.ones(6)])
+        coef = np.linalg.lstsq(design, pa, rcond=None)[0]
+        f = (pa - coef[3]) @ np.linalg.inv(coef[:3].T).T  # calibrated specific force
+        return np.asarray(np.linalg.norm(f, axis=1) - g_local)
+
+    x0 = np.concatenate([np.concatenate([pose_a[k] for k in FERRARIS_POSES]), sums.ravel(), b_g])
+    var_x = np.concatenate([var_pa.ravel(), var_sum.ravel(), var_bg])
+    h_x = 1e-6 * np.maximum(np.abs(x0), 1.0)
+    d0 = np.zeros(21)
+    tilt_var = (pose_tol_deg * _RAD) ** 2 / 3.0  # rms total angle over three rotation axes
+    var_d = np.concatenate([np.full(18, tilt_var), np.full(3, float(turn_tol_deg) ** 2)])
+    h_d = np.concatenate([np.full(18, 1e-5), np.full(3, 1e-4)])
+    j_x, _ = linearised_covariance(lambda v: estimate(v, d0), x0, var_x, step=h_x)
+    j_d, cov_model = linearised_covariance(lambda v: estimate(x0, v), d0, var_d, step=h_d)
+    # accelerometer misfit: the norm residual against its noise + model-error budget
+    _, rc_x = linearised_covariance(lambda v: norm_residual(v, d0), x0, var_x, step=h_x)
+    _, rc_d = linearised_covariance(lambda v: norm_residual(x0, v), d0, var_d, step=h_d)
+    # the six norm residuals of three up/down pairs carry three independent numbers to first
+    # order (one per pair: the estimate absorbs the rest); the other three directions are second
+    # order in the pose errors, below what the linearised budget can speak for
+    acc_mis = residual_misfit(
+        norm_residual(x0, d0),
+        rc_x + rc_d,
+        dof=3,
+        name="acc norm residual over the six poses, m/s^2",
+    )
+    # gyro misfit: the rest level of each pose against the common bias (the 3x3 map from three
+    # turns has no residual: zero degrees of freedom, only the declared turn tolerance applies)
+    pg = np.concatenate([pose_g[k] for k in FERRARIS_POSES])
+
+    def rest_residual(v: Array) -> Array:
+        m = v.reshape(6, 3)
+        return np.asarray(m - np.sum(wts * m, axis=0) / np.sum(wts, axis=0)).ravel()
+
+    _, rc_g = linearised_covariance(
+        rest_residual, pg, var_pg.ravel(), step=1e-6 * np.maximum(np.abs(pg), 1.0)
+    )
+    gyr_mis = residual_misfit(
+        rest_residual(pg),
+        rc_g,
+        dof=15,
+        name="gyro rest level per pose against the common bias, deg/s",
+    )
+    # noise covariance with each source scaled by the misfit of the residual that sees it
+    k_pose = np.full(18, acc_mis.factor)
+    k_x = np.concatenate([k_pose, np.ones(9), np.full(3, gyr_mis.factor)])
+    cov_noise = (j_x * var_x[None, :]) @ j_x.T
+    cov_scaled = (j_x * (var_x * k_x)[None, :]) @ j_x.T
+    k_d = np.concatenate([np.full(12, acc_mis.factor), np.ones(9)])
+    cov_model_scaled = (j_d * (var_d * k_d)[None, :]) @ j_d.T
+    return _Uncertainty(
+        cov=cov_scaled + cov_model_scaled,
+        cov_noise=cov_noise,
+        cov_model=cov_model,
+        acc_misfit=acc_mis,
+        gyr_misfit=gyr_mis,
     )
 
 
