@@ -11,9 +11,12 @@ segment mean's standard error for band-limited noise, :mod:`strapcal.segment.sta
 
 Honest standard errors
 ----------------------
-The stated covariance ``(X^T W X)^-1`` only reflects the noise of the means. Mount errors,
-misalignment and nonlinearity add scatter, so when the reduced chi-square
-``chi2_red = sum(w r^2) / (m - 2)`` exceeds 1 the covariance is scaled by it (``se_method =
+The noise covariance ``(X^T W X)^-1`` only reflects the noise of the means. A protocol's declared
+pose tolerance (and a rate table's rate accuracy) adds the model error of the assumed inputs,
+``J diag(var_x) J^T`` (:func:`fit_line`, :mod:`strapcal.fit.uncertainty`). Misalignment,
+nonlinearity and undeclared mount errors add scatter beyond that budget: the calibration core's
+one misfit rule compares the residuals with noise + model error (reduced chi-square over
+``m - 2`` dof) and, beyond ``1 + 3 sqrt(2 / dof)``, scales the covariance by it (``se_method =
 "scaled"``); otherwise the stated one is kept (``"stated"``). When the segments carry no usable
 noise (zero or missing std, e.g. noise-free data) the fit is unweighted and its covariance comes
 from the residuals alone (``"residual"``).
@@ -36,6 +39,7 @@ import numpy as np
 import polars as pl
 
 from strapcal.errors import FitError, InputError
+from strapcal.fit.uncertainty import linearised_covariance, residual_misfit, tilt_directions
 from strapcal.models import G0
 from strapcal.schemas import AXES, COEFFICIENTS
 
@@ -95,42 +99,70 @@ class AxisFitResult:
     points: pl.DataFrame
 
 
+def _weighted_line(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """``(S_f, b, (X^T W X)^-1 in (S_f, b))`` of the weighted straight line (x centred)."""
+    xc = float(np.sum(w * x) / np.sum(w))
+    a = np.stack([x - xc, np.ones(x.size)], axis=1)
+    sw = np.sqrt(w)
+    coef, *_ = np.linalg.lstsq(a * sw[:, None], y * sw, rcond=None)
+    s_f, c = float(coef[0]), float(coef[1])
+    cov_c = np.linalg.inv(a.T @ (a * w[:, None]))  # in the centred basis
+    jac = np.array([[1.0, 0.0], [-xc, 1.0]])  # back to (S_f, b): b = c - S_f xc
+    return s_f, c - s_f * xc, jac @ cov_c @ jac.T
+
+
 def fit_line(
-    x: np.ndarray, y: np.ndarray, se: np.ndarray | None
+    x: np.ndarray,
+    y: np.ndarray,
+    se: np.ndarray | None,
+    *,
+    input_var: np.ndarray | None = None,
 ) -> tuple[float, float, np.ndarray, float, SeMethod, np.ndarray]:
-    """Weighted straight line ``y = S_f x + b``.
+    """Weighted straight line ``y = S_f x + b``, with model error and the misfit rule.
 
     Returns ``(S_f, b, cov (2x2), chi2_red, se_method, residuals)``; ``se`` ``None`` or with any
     non-positive/non-finite entry means an unweighted fit with residual-based covariance.
+
+    ``input_var`` is the model-error variance of each assumed input ``x`` (from the protocol's
+    declared tolerances, :func:`_input_variance`): the line's covariance then gains
+    ``J diag(input_var) J^T``, ``J = d(S_f, b) / dx`` (:mod:`strapcal.fit.uncertainty`), and the
+    reduced chi-square compares the residuals with their noise + model-error budget
+    (``m - 2`` dof; :func:`~strapcal.fit.uncertainty.residual_misfit`). Beyond the budget the
+    covariance is inflated by it (``se_method = "scaled"``), else kept (``"stated"``).
     """
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     m = x.size
     weighted = se is not None and bool(np.all(np.isfinite(se)) and np.all(np.asarray(se) > 0))
     w = 1.0 / np.asarray(se, dtype=np.float64) ** 2 if weighted and se is not None else np.ones(m)
-    # centre x for conditioning; y = S_f (x - xc) + (b + S_f xc)
-    xc = float(np.sum(w * x) / np.sum(w))
-    a = np.stack([x - xc, np.ones(m)], axis=1)
-    sw = np.sqrt(w)
-    coef, *_ = np.linalg.lstsq(a * sw[:, None], y * sw, rcond=None)
-    s_f, c = float(coef[0]), float(coef[1])
-    b = c - s_f * xc
+    s_f, b, cov = _weighted_line(x, y, w)
     r = y - (s_f * x + b)
     dof = m - 2
-    chi2_red = float(np.sum(w * r * r) / dof) if dof > 0 else math.nan
-    cov_c = np.linalg.inv(a.T @ (a * w[:, None]))  # (X^T W X)^-1 in the centred basis
     if not weighted:
-        method: SeMethod = "residual"
-        cov_c = cov_c * (chi2_red if dof > 0 else math.nan)
-    elif dof > 0 and chi2_red > 1.0:
-        method = "scaled"
-        cov_c = cov_c * chi2_red
-    else:
-        method = "stated"
-    # back to (S_f, b): b = c - S_f xc
-    jac = np.array([[1.0, 0.0], [-xc, 1.0]])
-    cov = jac @ cov_c @ jac.T
-    return s_f, b, cov, chi2_red, method, r
+        chi2_raw = float(np.sum(r * r) / dof) if dof > 0 else math.nan
+        return s_f, b, cov * (chi2_raw if dof > 0 else math.nan), chi2_raw, "residual", r
+
+    def line(xv: np.ndarray, yv: np.ndarray) -> np.ndarray:
+        sf_, b_, _ = _weighted_line(xv, yv, w)
+        return np.array([sf_, b_])
+
+    def residual(xv: np.ndarray, yv: np.ndarray) -> np.ndarray:
+        sf_, b_ = line(xv, yv)
+        return yv - (sf_ * xv + b_)
+
+    var_y = np.asarray(se, dtype=np.float64) ** 2
+    h_y = 1e-6 * max(float(np.max(np.abs(y))), 1e-12)
+    _, r_cov = linearised_covariance(lambda v: residual(x, v), y, var_y, step=h_y)
+    if input_var is not None and np.any(np.asarray(input_var) > 0):
+        var_x = np.asarray(input_var, dtype=np.float64)
+        h_x = 1e-6 * max(float(np.max(np.abs(x))), 1e-12)
+        _, cov_model = linearised_covariance(lambda v: line(v, y), x, var_x, step=h_x)
+        _, r_model = linearised_covariance(lambda v: residual(v, y), x, var_x, step=h_x)
+        cov = cov + cov_model
+        r_cov = r_cov + r_model
+    mis = residual_misfit(r, r_cov, dof=dof, name="per-axis line residual")
+    method: SeMethod = "scaled" if mis.inflated else "stated"
+    return s_f, b, cov * mis.factor, mis.chi2_reduced, method, r
 
 
 def _own_sweep(sel: pl.DataFrame, axis: str) -> pl.DataFrame:
@@ -154,6 +186,8 @@ def fit_axes(
     g_local: float = G0,
     raw_unit: str,
     full_scale: float,
+    pose_tol_deg: float = 0.0,
+    rate_fraction: float = 0.0,
 ) -> AxisFitResult:
     """Per-axis linear fits of one session's accepted segments (Eq. 9 or 16).
 
@@ -171,6 +205,11 @@ def fit_axes(
         Raw unit of the sensor's channels (for the coefficients' ``uom``).
     full_scale
         Rated range (g or deg/s) for nonlinearity in % of full scale.
+    pose_tol_deg, rate_fraction
+        The protocol's declared tolerances (:class:`strapcal.protocols.model.Tolerances`): rms
+        total angle of each pose's (or spin axis') orientation error, and the relative error of
+        each commanded rate (gyro only). They enter each line's covariance as model error and
+        its misfit budget (:func:`fit_line`); each segment's errors are taken as independent.
 
     Returns
     -------
@@ -253,7 +292,11 @@ def fit_axes(
             else np.full(x.size, np.nan)
         )
         se = std / np.sqrt(neff)
-        s_f, b, cov, chi2_red, method, r = fit_line(x, y, se)  # Eq. (9) / (16)
+        input_var = _input_variance(
+            own, cmd=cmd, axis=a, scale=in_scale, pose_tol_deg=pose_tol_deg,
+            rate_fraction=rate_fraction if sensor == "gyr" else 0.0,
+        )  # fmt: skip
+        s_f, b, cov, chi2_red, method, r = fit_line(x, y, se, input_var=input_var)  # Eq. (9)/(16)
         fitted = s_f * x + b
         ss_tot = float(np.sum((y - y.mean()) ** 2))
         r2 = 1.0 - float(np.sum(r * r)) / ss_tot if ss_tot > 0 else math.nan
@@ -329,6 +372,42 @@ def fit_axes(
         coefficients=coefficients,
         points=pl.concat(point_rows),
     )
+
+
+def _input_variance(
+    own: pl.DataFrame,
+    *,
+    cmd: str,
+    axis: str,
+    scale: float,
+    pose_tol_deg: float,
+    rate_fraction: float,
+) -> np.ndarray | None:
+    """Model-error variance of each assumed input of one axis's line.
+
+    Each segment's input is ``scale |v| (1 + e) d_axis`` with ``d`` its commanded direction
+    (gravity or spin axis) tilted by two small angles and ``e`` the rate's relative error; the
+    tilts have variance ``(pose_tol rad)^2 / 3`` each (rms total angle over three rotation axes,
+    as the simulator's mount error), ``e`` has ``rate_fraction^2``; each segment's errors are
+    independent. The derivatives are central differences of the tilted direction
+    (:func:`~strapcal.fit.uncertainty.tilt_directions`). ``None`` when nothing is declared.
+    """
+    if pose_tol_deg <= 0 and rate_fraction <= 0:
+        return None
+    vec = own.select([f"{cmd}{c}" for c in AXES]).to_numpy().astype(np.float64)
+    mag = np.linalg.norm(vec, axis=1)
+    unit = np.divide(vec, mag[:, None], out=np.tile([0.0, 0.0, 1.0], (vec.shape[0], 1)),
+                     where=mag[:, None] > 0)  # fmt: skip
+    j = AXES.index(axis)
+    tilt_var = (pose_tol_deg * math.pi / 180.0) ** 2 / 3.0
+    h = 1e-5
+    var = (scale * mag * unit[:, j] * rate_fraction) ** 2
+    for k in range(2):
+        e = np.zeros((vec.shape[0], 2))
+        e[:, k] = h
+        dd = (tilt_directions(unit, e)[:, j] - tilt_directions(unit, -e)[:, j]) / (2.0 * h)
+        var = var + (scale * mag * dd) ** 2 * tilt_var
+    return np.asarray(var, dtype=np.float64)
 
 
 _ORDER = [
