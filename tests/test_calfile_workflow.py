@@ -396,3 +396,32 @@ def test_pipeline_file_carries_the_thermal_model_and_apply_uses_it(tmp_path: Pat
         ]
         rms.append(float(np.sqrt(np.mean((np.array(n) - G0) ** 2))))
     assert rms[0] < 0.005 and rms[1] > 5 * rms[0], rms
+
+
+def test_apply_checks_the_recordings_session_yaml_and_force_unit_overrides(
+    demo: Path, tmp_path: Path
+) -> None:
+    """A recording of another unit (its session.yaml says so) is refused, naming both units,
+    and nothing is written; --force-unit applies it on purpose and says so."""
+    ds = tmp_path / "ds"
+    res = runner.invoke(app, ["simulate", "-p", "eighteen_position", "--units", "2", str(ds)])
+    assert res.exit_code == 0, res.output
+    raw = ds / "sim-0002" / "eighteen_position" / "samples.parquet"
+    cal = demo / "reports" / "sim-0001.cal.json"
+    out = tmp_path / "out.parquet"
+    res = runner.invoke(app, ["apply", str(cal), str(raw), "-o", str(out)])
+    assert res.exit_code != 0
+    assert "is for unit 'sim-0001'" in res.output and "'sim-0002'" in res.output, res.output
+    assert not out.exists()
+    res = runner.invoke(app, ["apply", str(cal), str(raw), "-o", str(out), "--force-unit"])
+    assert res.exit_code == 0, res.output
+    assert "--force-unit" in res.output and out.exists()
+    got = pl.read_parquet(out)
+    assert got.height == pl.read_parquet(raw).height
+    rest = got.head(50).select(["acc_x", "acc_y", "acc_z"]).to_numpy()  # the lead-in rest
+    # a sibling of this preset differs by a few %: applied, but not its own calibration
+    assert 0.01 < abs(float(np.linalg.norm(rest, axis=1).mean()) - 9.80665) < 1.0
+    # the sensor model must still match: --force-unit overrides the unit only
+    res = runner.invoke(app, ["apply", str(cal), str(raw), "-o", str(tmp_path / "o2.parquet"),
+                              "--force-unit", "--sensor-model", "mpu6050"])  # fmt: skip
+    assert res.exit_code != 0 and "sensor model" in res.output

@@ -113,6 +113,7 @@ def apply_calibration(
     gyr_raw_unit: str,
     sensor_model: str | None = None,
     unit: str | None = None,
+    force_unit: bool = False,
 ) -> pl.DataFrame:
     """Calibrated samples: ``acc_x..z`` [m/s^2] and ``gyr_x..z`` [deg/s] in the platform frame.
 
@@ -131,6 +132,9 @@ def apply_calibration(
     unit
         The unit that recorded the samples; when given (or when the samples have a ``unit``
         column) it must be the calibration's.
+    force_unit
+        Apply the calibration although the samples are of another unit (on purpose: a sibling
+        unit, a fleet's mean calibration). The sensor model and raw units must still match.
 
     Examples
     --------
@@ -144,12 +148,14 @@ def apply_calibration(
     >>> apply_calibration(cal, df, acc_raw_unit="counts", gyr_raw_unit="counts")["acc_z"][0]
     9.80665
     """
-    if unit is not None and unit != cal.unit:
+    if force_unit:
+        pass  # the user applies another unit's calibration on purpose (a sibling, a fleet mean)
+    elif unit is not None and unit != cal.unit:
         raise InputError(
             f"calibration is for unit {cal.unit!r}, the samples are of unit {unit!r}; use that "
             "unit's calibration file"
         )
-    if "unit" in samples.columns:
+    if "unit" in samples.columns and not force_unit:
         others = sorted({str(u) for u in samples["unit"].drop_nulls().unique()} - {cal.unit})
         if others:
             raise InputError(

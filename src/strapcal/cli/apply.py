@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -69,12 +70,20 @@ def apply_cmd(
             "the calibration's",
         ),
     ] = None,
+    force_unit: Annotated[
+        bool,
+        typer.Option(
+            "--force-unit",
+            help="apply although RAW is of another unit (a sibling unit, a fleet's mean "
+            "calibration); the sensor model and raw units must still match",
+        ),
+    ] = False,
 ) -> None:
     """Apply a calibration to raw samples: calibrated acc in m/s^2 and gyr in deg/s.
 
     The recording must be of the calibration's unit, sensor model and raw units (from --unit and
     the other options, a session.yaml beside RAW, or RAW's unit column); otherwise nothing is
-    written.
+    written. --force-unit applies it to another unit's recording on purpose.
     """
     from strapcal.apply import apply_calibration
     from strapcal.calfile import check_output_path, read_calibration
@@ -97,7 +106,7 @@ def apply_cmd(
                 "session.yaml beside it"
             )
         samples = _read_samples(raw)
-        if unit is None and "unit" not in samples.columns:
+        if unit is None and "unit" not in samples.columns and not force_unit:
             raise InputError(
                 f"{raw}: the unit that recorded it is unknown; pass --unit (the calibration is "
                 f"for unit {c.unit!r})"
@@ -109,7 +118,14 @@ def apply_cmd(
             gyr_raw_unit=gyr_unit,
             sensor_model=sensor_model,
             unit=unit,
+            force_unit=force_unit,
         )
+        if force_unit and (unit or c.unit) != c.unit:
+            print(
+                f"note: applied unit {c.unit!r}'s calibration to a recording of unit {unit!r} "
+                "(--force-unit)",
+                file=sys.stderr,
+            )
     except StrapcalError as exc:
         fail(str(exc))
     tmp = out.with_name(f".{out.name}.tmp")
