@@ -18,7 +18,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from engine_plugins.projects import make_project
+from engine_plugins.projects import make_project, session_processes
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux"), reason="the parent-death signal is Linux only"
@@ -53,18 +53,6 @@ def wait(ctx: StageContext, params: HoldParams) -> dict[str, pl.DataFrame]:
     time.sleep(120)
     return {"readings": ctx.table("readings")}
 """
-
-
-def _session(sid: int) -> list[psutil.Process]:
-    """The live (not zombie) processes of session ``sid``."""
-    out = []
-    for p in psutil.process_iter():
-        try:
-            if os.getsid(p.pid) == sid and p.status() != psutil.STATUS_ZOMBIE:
-                out.append(p)
-        except (ProcessLookupError, PermissionError, psutil.NoSuchProcess):
-            continue
-    return out
 
 
 def _cmdlines(procs: list[psutil.Process]) -> list[str]:
@@ -104,15 +92,15 @@ def _kill_driver_and_wait(
             assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
             assert time.monotonic() < deadline, "the run's workers never started"
             time.sleep(0.1)
-        assert len(_session(proc.pid)) >= 3  # the driver and at least its two workers
+        assert len(session_processes(proc.pid)) >= 3  # the driver and at least its two workers
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         deadline = time.monotonic() + 5.0
-        while _session(proc.pid) and time.monotonic() < deadline:
+        while session_processes(proc.pid) and time.monotonic() < deadline:
             time.sleep(0.1)
-        return _cmdlines(_session(proc.pid))
+        return _cmdlines(session_processes(proc.pid))
     finally:
-        for p in _session(proc.pid):
+        for p in session_processes(proc.pid):
             p.kill()
         if proc.poll() is None:
             proc.kill()
