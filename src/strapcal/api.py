@@ -210,7 +210,8 @@ def run(
 def status(
     *, project: Pipeline | str | os.PathLike[str] | None = None, targets: tuple[str, ...] = ()
 ) -> list[InstanceStatus]:
-    """Per instance: ``"up to date"`` or ``"stale"`` with reasons (vs the cache and pipeline.lock)."""
+    """Per instance: ``"up to date"``, ``"stale"`` (a run recomputes it) or ``"unpublished"``
+    (cached, but pipeline.lock or its copy in reports/ is not that result), with reasons."""
     return status_pipeline(_as_pipeline(project), targets=targets)
 
 
