@@ -350,7 +350,6 @@ def render_template(name: str, context: Mapping[str, Any]) -> bytes:
 
 def versions(extra: tuple[tuple[str, str], ...] = ()) -> list[tuple[str, str]]:
     """strapcal and numerical library versions (from the imported modules), plus ``extra``."""
-    import allantools
     import numpy
     import scipy
 
@@ -361,7 +360,6 @@ def versions(extra: tuple[tuple[str, str], ...] = ()) -> list[tuple[str, str]]:
         "numpy": numpy.__version__,
         "scipy": scipy.__version__,
         "polars": pl.__version__,
-        "allantools": str(getattr(allantools, "__version__", "unknown")),
         "jinja2": jinja2.__version__,
     }
     found.update(dict(extra))

@@ -1,33 +1,32 @@
-"""Noise of a static recording: overlapping Allan deviation and the coefficients read off it.
+"""Noise of a static recording for the certificate: Allan deviation and the coefficients on it.
 
-Method (IEEE Std 952-1997, annex C, as used for MEMS gyros and accelerometers):
+A thin adapter over :mod:`strapcal.noise` (IEEE Std 952-1997 annex C, as used for MEMS gyros and
+accelerometers):
 
 - The overlapping Allan deviation ``sigma(tau)`` of each calibrated channel (rate in deg/s,
-  specific force in m/s^2) is computed with :func:`allantools.oadev` at octave-spaced ``tau``,
-  from the longest accepted static segment.
-- Angle / velocity random walk ``N``: white rate (or acceleration) noise gives a ``tau^-1/2``
-  line, ``sigma(tau) = N / sqrt(tau)``, so ``N = sigma(tau) sqrt(tau)`` read at ``tau = 1 s`` of
-  that line. It is taken as the median of ``sigma sqrt(tau)`` over the points where the local
-  log-log slope is within ``-0.5 +- 0.25`` (before the curve's minimum); when no point qualifies
-  the shortest ``tau`` is used and the method says so.
-- Bias instability ``B``: the flat flicker floor, ``B = min sigma / 0.664``. When the curve is
-  still falling at the longest ``tau`` the floor was not reached and ``B`` is an upper bound.
+  specific force in m/s^2) at octave-spaced ``tau`` from the longest accepted static segment
+  (:func:`strapcal.noise.allan.overlapping_adev`).
+- White noise ``N`` (angle / velocity random walk) and bias instability ``B`` from the weighted
+  fit of :func:`strapcal.noise.terms.fit_noise_terms`: ``sigma(tau) = N / sqrt(tau)`` on the
+  white line, ``B = sigma_min / 0.664`` on the flicker floor. When the record does not resolve
+  the floor, ``B`` is the fit's 95 % upper bound (or, without one, the curve's minimum over
+  0.664) and is marked as a bound.
 
-Units: ``N`` in deg/sqrt(h) (gyro) or m/s/sqrt(h) (accelerometer); ``B`` in deg/h or m/s^2.
+Units here: ``N`` in deg/sqrt(h) (gyro) or m/s/sqrt(h) (accelerometer); ``B`` in deg/h or m/s^2.
+The full fit (with ``K`` and every uncertainty, in the input unit) is kept as ``terms``.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["AllanResult", "allan_deviation"]
+from strapcal.noise.allan import MIN_SAMPLES, overlapping_adev
+from strapcal.noise.terms import FLICKER_FACTOR, NoiseTerms, fit_noise_terms
 
-#: sigma_min / B for flicker (bias instability) noise, IEEE Std 952 annex C.
-FLICKER_FACTOR = 0.664
+__all__ = ["FLICKER_FACTOR", "AllanResult", "allan_deviation"]
 
 
 @dataclass(frozen=True)
@@ -43,13 +42,15 @@ class AllanResult:
     random_walk
         ``N``: angle random walk [deg/sqrt(h)] or velocity random walk [m/s/sqrt(h)].
     random_walk_method
-        How ``N`` was read (slope fit or shortest tau).
+        How ``N`` was obtained.
     bias_instability
         ``B`` [deg/h for gyros, m/s^2 for accelerometers].
     bias_instability_tau
         ``tau`` of the minimum [s].
     bias_instability_bound
-        True when the curve is still falling at the longest tau (``B`` is an upper bound).
+        True when the record does not resolve the floor (``B`` is an upper bound).
+    terms
+        The fitted terms in the input unit (deg/s or m/s^2), with uncertainties and notes.
     """
 
     channel: str
@@ -60,6 +61,7 @@ class AllanResult:
     bias_instability: float
     bias_instability_tau: float
     bias_instability_bound: bool
+    terms: NoiseTerms | None = None
 
 
 def allan_deviation(*, channel: str, values: ArrayLike, rate_hz: float, gyro: bool) -> AllanResult:
@@ -85,36 +87,39 @@ def allan_deviation(*, channel: str, values: ArrayLike, rate_hz: float, gyro: bo
     1.0
     """
     y = np.asarray(values, dtype=np.float64)
-    if y.ndim != 1 or y.size < 16 or not np.all(np.isfinite(y)):
-        raise ValueError(f"{channel}: need at least 16 finite samples for an Allan deviation")
-    n = y.size
-    tau0 = 1.0 / rate_hz
-    m = 2 ** np.arange(0, int(math.floor(math.log2(n / 3))) + 1)  # octave spacing, >= 3 clusters
-    taus_in = m * tau0
-    import allantools  # imported here: it pulls in scipy.stats and costs about 1 s
-
-    taus, adev, _, _ = allantools.oadev(y, rate=rate_hz, data_type="freq", taus=taus_in)
-    taus = np.asarray(taus, dtype=np.float64)
-    adev = np.asarray(adev, dtype=np.float64)
-    i_min = int(np.argmin(adev))
-    # random walk: points on the -1/2 slope before the minimum
-    lt, la = np.log10(taus), np.log10(adev)
-    slope = np.gradient(la, lt) if taus.size >= 2 else np.array([-0.5])
-    on_line = (np.abs(slope + 0.5) <= 0.25) & (np.arange(taus.size) <= max(i_min, 0))
-    if np.any(on_line):
-        n_rw = float(np.median(adev[on_line] * np.sqrt(taus[on_line])))
-        how = f"median of sigma*sqrt(tau) on the -1/2 slope ({int(on_line.sum())} taus)"
+    if y.ndim != 1 or y.size < MIN_SAMPLES or not np.all(np.isfinite(y)):
+        raise ValueError(
+            f"{channel}: need at least {MIN_SAMPLES} finite samples for an Allan deviation"
+        )
+    curve = overlapping_adev(y, rate_hz)
+    terms = fit_noise_terms(curve)
+    n = terms.noise_density
+    if n.value is not None:
+        n_rw = n.value
+        how = (
+            f"weighted fit of the Allan variance from tau = {terms.min_tau_s:.3g} s "
+            f"(N = {n.value:.4g} +- {n.se:.2g} per sqrt(s))"
+        )
     else:
-        n_rw = float(adev[0] * math.sqrt(taus[0]))
-        how = "sigma*sqrt(tau) at the shortest tau (no -1/2 slope region)"
+        n_rw = float(curve.adev[0] * np.sqrt(curve.taus[0]))
+        how = "sigma*sqrt(tau) at the shortest tau (no white-noise line resolved)"
+    i_min = int(np.argmin(curve.adev))
+    b = terms.bias_instability
+    if b.value is not None:
+        b_val, bound = b.value, False
+    else:
+        b_val = b.upper if b.upper is not None else float(curve.adev[i_min]) / FLICKER_FACTOR
+        bound = True
+    tau = terms.bias_instability_tau_s.value
     scale_b = 3600.0 if gyro else 1.0
     return AllanResult(
         channel=channel,
-        taus=taus,
-        adev=adev,
+        taus=curve.taus,
+        adev=curve.adev,
         random_walk=n_rw * 60.0,  # per sqrt(s) -> per sqrt(h)
         random_walk_method=how,
-        bias_instability=float(adev[i_min]) / FLICKER_FACTOR * scale_b,
-        bias_instability_tau=float(taus[i_min]),
-        bias_instability_bound=i_min == taus.size - 1,
+        bias_instability=b_val * scale_b,
+        bias_instability_tau=float(curve.taus[i_min]) if tau is None else tau,
+        bias_instability_bound=bound,
+        terms=terms,
     )
