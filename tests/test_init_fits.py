@@ -170,11 +170,14 @@ def test_run_without_the_fit_of_the_data_exits_non_zero_saying_why(tmp_path: Pat
         "not calibrated sim-0001: no triad_lm coefficients: no Ferraris stage (fit.ferraris) "
         "for session ferraris"
     ], run.stderr
+    # the calibration file cannot be made, so the failed run publishes nothing ...
+    assert "nothing published" in run.stderr and not (root / "reports" / "sim-0001.html").exists()
+    # ... a rerun with everything cached still says so, and --keep-going writes the
+    # certificate that says why
+    again = _cli("run", "-C", str(root), "--executor", "inline", "--keep-going")
+    assert again.exit_code == 1 and "no Ferraris stage" in again.stderr
     verdict = _verdict(root, "sim-0001")
     assert not verdict["passed"] and verdict["gaps"]
-    # a rerun with everything cached still says so
-    again = _cli("run", "-C", str(root), "--executor", "inline")
-    assert again.exit_code == 1 and "no Ferraris stage" in again.stderr
 
 
 def _shake(session: Path, seed: int = 0) -> None:
