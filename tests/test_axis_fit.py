@@ -144,7 +144,7 @@ def test_stated_standard_errors_cover_the_truth(mount_error: float) -> None:
     assert 0.90 <= hits_s / trials <= 0.99
     assert 0.90 <= hits_b / trials <= 0.99
     if mount_error > 0:
-        assert methods == {"scaled"}
+        assert "scaled" in methods  # the misfit rule inflates where chi2 is beyond 3 sigma
     else:
         assert "stated" in methods
 
@@ -341,3 +341,27 @@ def test_simulated_sweep_fit_covers_the_true_conversion(protocol: str, sensor: s
         if sensor == "acc":  # per-pose mount errors make residuals exceed the stated noise
             assert fit.se_method == "scaled"
         assert fit.nonlinearity_pct_fs < 0.5
+
+
+def test_stage_fits_with_the_sessions_declared_tolerances() -> None:
+    """The fit.axis stage takes the pose tolerance its session's protocol declares: its se equal
+    fit_axes with that tolerance, and exceed the noise-only ones."""
+    x = tilt_inputs()
+    rng = np.random.default_rng(3)
+    raw = B + S_F * x + rng.normal(0.0, 2e-4, x.shape)
+    segs = segment_rows(x, raw, std=2e-3, n_eff=100.0)
+    proto = (
+        "name: tilt\nversion: 1\noptions: {tolerances: {pose_deg: 0.5}}\n"
+        "steps:\n- {kind: static, duration_s: 1, gravity: +z}\n"
+    )
+    sessions = sessions_frame(protocol_yaml=proto, protocol="tilt", session="tilt",
+                              acc_raw_unit="duty_cycle")  # fmt: skip
+    out = _axis_stage(segs, sessions, acc_sessions=("tilt",), gyr_sessions=())["coefficients"]
+    se = dict(zip(out["parameter"], out["se"], strict=True))
+    with_tol = fit_axes(segs, sensor="acc", raw_unit="duty_cycle", full_scale=2.0,
+                        pose_tol_deg=0.5)  # fmt: skip
+    bare = fit_axes(segs, sensor="acc", raw_unit="duty_cycle", full_scale=2.0)
+    for j, fit in enumerate(with_tol.axes):
+        a = "xyz"[j]
+        assert se[f"S_f_{a}"] == pytest.approx(fit.se_S_f, rel=1e-12)
+        assert fit.se_S_f > 1.5 * bare.axes[j].se_S_f, a

@@ -64,8 +64,14 @@ _STAGES = {
 }
 
 
+#: Shipped protocols that calibrate nothing: a long static noise recording (its terms come from
+#: ``strapcal noise`` and the noise stage, tested in tests/test_noise_*.py).
+NOT_CALIBRATING = frozenset({"allan_static"})
+
+
 def test_every_shipped_protocol_has_a_case() -> None:
-    assert set(CASES) == set(protocols.names())
+    assert set(CASES) == set(protocols.names()) - NOT_CALIBRATING
+    assert set(protocols.names()) >= NOT_CALIBRATING
 
 
 def _project(root: Path, stages: tuple[str, ...], *, acc: str, rate: str) -> None:

@@ -24,6 +24,7 @@ from strapcal.segment.select import usable_segments
 from strapcal.sensors import SensorModel, session_sensor_model
 
 __all__ = [
+    "session_protocol",
     "ConvertedMeans",
     "concat_or_empty",
     "converted_means",
@@ -255,3 +256,17 @@ def example_tables(kind: Literal["static", "rate"]) -> tuple[pl.DataFrame, pl.Da
     segments = pl.DataFrame(cols, schema=SEGMENTS)
     sessions = example_sessions([{"protocol": protocol, "protocol_yaml": ""}])
     return segments, sessions
+
+
+def session_protocol(row: dict[str, Any]) -> Any:
+    """The protocol of a SESSIONS row (its ``protocol_yaml``); a session without one (a flight
+    log) gets an empty schedule named ``none``."""
+    from strapcal.protocols.loader import parse
+    from strapcal.protocols.model import Protocol
+
+    text = row.get("protocol_yaml")
+    if text is None or not str(text).strip():
+        return Protocol(name="none", version=0, description="no protocol", steps=())
+    return parse(
+        str(text), source=f"sessions[{row.get('unit')}/{row.get('session')}].protocol_yaml"
+    )

@@ -25,6 +25,8 @@ COMMON_MODULES: tuple[str, ...] = (
     "strapcal.fit.triad",
     "strapcal.fit.uncertainty",
     "strapcal.models",
+    "strapcal.noise.model",
+    "strapcal.protocols.loader",
     "strapcal.protocols.model",
     "strapcal.schemas",
     "strapcal.segment.select",

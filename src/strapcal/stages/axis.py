@@ -26,7 +26,7 @@ from strapcal.fit.axis import COEFFICIENT_COLUMNS, POINTS, fit_axes
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
 from strapcal.sensors import session_sensor_model
-from strapcal.stages._common import concat_or_empty, example_sessions
+from strapcal.stages._common import concat_or_empty, example_sessions, session_protocol
 from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = ["EXAMPLES", "AxisFitParams", "fit_axis"]
@@ -95,12 +95,15 @@ def fit_axis(ctx: StageContext, params: AxisFitParams) -> dict[str, pl.DataFrame
                 cols = [f"cmd_{'g' if sensor == 'acc' else 'w'}{a}" for a in "xyz"]
                 top = seg.select(pl.max_horizontal(pl.col(c).abs() for c in cols).max()).item()
                 full_scale = float(top) if top else 1.0
+            tol = session_protocol(row).tolerances
             res = fit_axes(
                 seg,
                 sensor=sensor,  # type: ignore[arg-type]
                 g_local=params.site().gravity,
                 raw_unit=row[f"{sensor}_raw_unit"],
                 full_scale=full_scale,
+                pose_tol_deg=tol.pose_deg,
+                rate_fraction=tol.rate_fraction,
             )
             coefs.append(res.coefficients)
             points.append(res.points)

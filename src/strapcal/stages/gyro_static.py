@@ -33,6 +33,7 @@ from strapcal.stages._common import (
     select_sessions,
     session_conversion_of,
     session_model,
+    session_protocol,
 )
 from strapcal.stages._modules import COMMON_MODULES
 
@@ -151,11 +152,9 @@ def _finish(rows: list[tuple[pl.DataFrame, pl.DataFrame]]) -> dict[str, pl.DataF
 )
 def ferraris(ctx: StageContext, params: FerrarisParams) -> dict[str, pl.DataFrame]:
     """Ferraris calibration (6 poses + 3 rotations) of each selected session."""
-    from strapcal.protocols import parse
-
     out: list[tuple[pl.DataFrame, pl.DataFrame]] = []
     for row in select_sessions(ctx.table("sessions"), params.sessions, unit=ctx.unit):
-        proto = parse(str(row["protocol_yaml"]), source=f"sessions[{row['session']}].protocol_yaml")
+        proto = session_protocol(row)
         samples, segments, acc_c, gyr_c = _session(ctx, row, from_data=False)
         assert acc_c is not None and gyr_c is not None
         acc, gyr = core.ferraris(

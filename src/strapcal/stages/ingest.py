@@ -104,6 +104,7 @@ def split_sources(
         "strapcal.protocols.loader",
         "strapcal.protocols.model",
         "strapcal.schemas",
+        "strapcal.noise.model",
         "strapcal.sensors",
         "strapcal.yamlsafe",
     ),

@@ -37,6 +37,7 @@ _MODULES = (
     "strapcal.report.unit",
     "strapcal.report:templates",  # the jinja2 templates and stylesheet are part of the code
     "strapcal.schemas",
+    "strapcal.noise.model",
     "strapcal.sensors",
     "strapcal.yamlsafe",
     "strapcal.thermal",

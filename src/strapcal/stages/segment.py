@@ -26,23 +26,12 @@ import polars as pl
 
 from strapcal.errors import InputError
 from strapcal.pipeline.registry import StageContext, Table, stage
-from strapcal.protocols.model import Protocol
 from strapcal.schemas import SAMPLES, SEGMENTS
 from strapcal.segment import SEGMENT_COLUMNS, SegmentParams, detect_segments
-from strapcal.stages._common import example_sessions, session_model
+from strapcal.stages._common import example_sessions, session_model, session_protocol
 from strapcal.stages._modules import COMMON_MODULES
 
 __all__ = ["EXAMPLES", "segment_detect"]
-
-_EMPTY_PROTOCOL = Protocol(name="none", version=0, description="no protocol", steps=())
-
-
-def _protocol(yaml_text: str | None, *, where: str) -> Protocol:
-    if yaml_text is None or not yaml_text.strip():
-        return _EMPTY_PROTOCOL
-    from strapcal.protocols.loader import parse
-
-    return parse(yaml_text, source=where)
 
 
 @stage(
@@ -88,9 +77,7 @@ def segment_detect(ctx: StageContext, params: SegmentParams) -> dict[str, pl.Dat
         ).sort("t")
         if sess_samples.height == 0:
             continue
-        protocol = _protocol(
-            row["protocol_yaml"], where=f"sessions[{unit}/{session}].protocol_yaml"
-        )
+        protocol = session_protocol(row)
         model = session_model(row)
         try:
             result = detect_segments(

@@ -149,6 +149,7 @@ TRUTH_SEGMENTS: dict[str, pl.DataType] = {
         "strapcal.protocols.loader",
         "strapcal.protocols.model",
         "strapcal.schemas",
+        "strapcal.noise.model",
         "strapcal.sensors",
         "strapcal.yamlsafe",
         "strapcal.sim",
