@@ -17,16 +17,27 @@ Model (IEEE Std 952-1997 annex C; IEEE Std 1554), in Allan *variance*:
 - ``tau`` of the floor: where the fitted curve has its minimum, ``sqrt(3) N / K`` (the floor term
   is flat, so it does not move it); it exists only when both ``N`` and ``K`` are resolved.
 
-The model is linear in ``(N^2, (0.664 B)^2, K^2)``. It is fitted by weighted least squares on
-the Allan variance points with the chi-square variance of each,
-``var(sigma^2) = 2 sigma^4 / edf``, where ``sigma^2`` is the model's own value (the weights are
-iterated; weighting by the noisy points themselves would pull the fit low). Adjacent octave
-points share data; their correlation is not modelled (it is what the benchmark
-``benchmarks/allan_fit.py`` checks the stated uncertainties against). The misfit rule of the
-triad fits (:func:`strapcal.fit.uncertainty.chi2_scale`) inflates the covariance when the points
-scatter more than their edf allow.
+The model is linear in ``(N^2, (0.664 B)^2, K^2)``. It is fitted by generalised least squares
+on the Allan variance points. Their variances are the chi-square ones,
+``var(sigma^2) = 2 sigma^4 / edf`` at the model's own ``sigma^2`` (iterated: weighting by the
+noisy points themselves would pull the fit low). Their correlations are computed from the
+model: the points share data (neighbouring octaves correlate by about 0.5 for white noise and
+0.8 on a random walk), and ignoring that understated every se by 1.3-1.8x in the benchmark.
+Each Allan variance is a quadratic form of Gaussian data, so the covariance of two of them is
+twice the sum of the squared covariances of their second differences, which follow from the
+model's phase structure function (:func:`_structure`, :func:`_correlation`). Each point also carries a
+model error of 0.5 % of its variance (independent, in quadrature): the power-law model is an
+idealisation (sampled flicker noise lies a few tenths of a percent above its flat floor at the
+first taus, a filter or quantisation leaves similar traces), while an hour-long record measures
+its shortest taus to 0.3 %; without it, N's se was 1.7x too small in the benchmark's
+``short_floor`` configuration. The misfit rule of
+the triad fits (:func:`strapcal.fit.uncertainty.chi2_scale`) inflates the covariance when the
+points scatter more than that allows. ``benchmarks/allan_fit.py`` checks the stated se against
+200 seeded records.
 
-A term is *resolved* when its squared coefficient exceeds twice its standard error; an
+A term is *resolved* when its squared coefficient exceeds twice its standard error, or when
+dropping it would make the misfit rule fire on the remaining fit while the fuller fit has every
+term positive (the curve needs it; it is then reported with its large se). An
 unresolved term is dropped from the fit (value ``None``), its note gives the 95 % upper bound
 and about how long a record would be needed to see it: ten times the ``tau`` where a term at
 its bound would start to dominate the curve (a random walk can only be smaller, so it turns up
@@ -66,6 +77,8 @@ _FILTER_M = 8
 _FILTER_SLOPE = -0.45
 #: A term needs a record this many times the tau where it starts to dominate.
 _RECORD_FACTOR = 10.0
+#: Relative model error of each Allan variance point (module docstring).
+_MODEL_REL = 0.005
 #: Weight iterations of the fit.
 _ITERATIONS = 6
 
@@ -236,9 +249,10 @@ def _wls(curve: AllanCurve, start: int, cols: list[int]) -> tuple[Array, Array, 
     a = np.zeros(len(cols))
     chol: Array = np.eye(t.size)
     for _ in range(_ITERATIONS):
-        sd = np.sqrt(2.0 / edf) * np.maximum(model, 1e-6 * avar.max())
+        level = np.maximum(model, 1e-6 * avar.max())
+        sd = np.sqrt(2.0 / edf) * level
         corr = _correlation(m, curve.n, 1.0 / curve.rate_hz, full)
-        cov_y = corr * np.outer(sd, sd)
+        cov_y = corr * np.outer(sd, sd) + np.diag((_MODEL_REL * level) ** 2)
         chol = np.asarray(
             np.linalg.cholesky(cov_y + np.diag(1e-9 * np.diag(cov_y))), dtype=np.float64
         )
@@ -291,8 +305,18 @@ def _select(curve: AllanCurve, start: int, cols: list[int]) -> _Selected:
     a = np.zeros(0)
     cov = np.zeros((0, 0))
     chi2_r, inflated = float("nan"), False
+    previous: _Selected | None = None
     while cols:
         a, cov, chi2_r, inflated = _wls(curve, start, cols)
+        # dropping the last term made the points misfit: the curve needs it after all (when
+        # that fuller fit is physical: every term it reports positive)
+        if (
+            inflated
+            and previous is not None
+            and not previous[5]
+            and all(v > 0 for c, v in zip(previous[1], previous[0], strict=True) if c != 3)
+        ):
+            return previous
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         z = a / np.where(se > 0, se, np.inf)
         if 3 in cols:  # the signed short-tau term: significant either way
@@ -301,6 +325,7 @@ def _select(curve: AllanCurve, start: int, cols: list[int]) -> _Selected:
         if z[worst] > _RESOLVED_SE:
             break
         # not resolved: keep its 95 % upper bound, drop it and refit the others
+        previous = (a, list(cols), cov, dict(bounds), chi2_r, inflated)
         if cols[worst] != 3:
             bounds[cols[worst]] = max(float(a[worst]), 0.0) + 2.0 * float(se[worst])
         cols = cols[:worst] + cols[worst + 1 :]
@@ -321,6 +346,9 @@ def _terms(
 ) -> NoiseTerms:
     cols = [c for c in cols if c != 3]  # the short-tau term is not reported
     var = {c: float(cov[i, i]) for i, c in enumerate(cols)}
+    for c in [c for c in cols if fitted[c] <= 0.0]:  # kept for the misfit, but not positive
+        bounds[c] = 2.0 * math.sqrt(max(var[c], 0.0))
+        del fitted[c]
     a0 = fitted.get(0, 0.0)
     a1 = fitted.get(1, 0.0)
     a2 = fitted.get(2, 0.0)
@@ -386,7 +414,7 @@ def _terms(
         )
     # tau of the minimum, sqrt(3 a0 / a2)
     if 0 in fitted and 2 in fitted:
-        i0, i2 = cols.index(0), cols.index(2)
+        i0, i2 = cols.index(0), cols.index(2)  # positions in cov
         g = np.zeros(cov.shape[0])
         g[i0], g[i2] = 0.5 / a0, -0.5 / a2  # d log tau / d a
         tau = math.sqrt(3.0 * a0 / a2)
