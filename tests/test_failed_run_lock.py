@@ -19,7 +19,6 @@ import yaml
 import strapcal.api as api
 from engine_plugins.projects import cli
 from strapcal.errors import ConfigError
-from strapcal.pipeline.store import TRUST_STAT_MIN_BYTES
 
 BROKEN = "eighteen_position/session.yaml"
 
@@ -185,44 +184,51 @@ def _object_of(root: Path, iid: str, output: str) -> Path:
 def test_a_warm_no_op_run_recomputes_a_rotted_result(
     built: dict[int, Path], tmp_path: Path
 ) -> None:
-    """Results a certificate or export states are small and rehashed by every run, so an
-    untargeted no-op notices a flipped byte in them (the stat cache alone did not)."""
+    """Bytes rewritten in place with the mtime restored keep size, mtime and inode, but not the
+    ctime the kernel sets on every write: an untargeted no-op run rehashes and recomputes them
+    (it used to reuse them), small results and large recordings alike."""
     root = _copy(built[1], tmp_path / "p")
     assert cli(root, "run", "-q").returncode == 0  # the copy has new inodes: relearn them
-    iid = "acc_triad@sim-0001"
-    obj = _object_of(root, iid, "coefficients")
-    assert obj.stat().st_size < TRUST_STAT_MIN_BYTES
-    good = obj.read_bytes()
-    _rot(obj)
+    coefficients = _object_of(root, "acc_triad@sim-0001", "coefficients")
+    samples = _object_of(root, "ingest@sim-0001", "samples")
+    good = {p: p.read_bytes() for p in (coefficients, samples)}
+    for path in good:
+        _rot(path)
     proc = cli(root, "run", "--json", "-q")
     assert proc.returncode == 0, proc.stderr
-    assert yaml.safe_load(proc.stdout)["executed"] == [iid]  # its bytes recompute equal: cutoff
-    assert obj.read_bytes() == good
+    # recomputed to equal bytes, so nothing downstream of them runs (early cutoff)
+    assert sorted(yaml.safe_load(proc.stdout)["executed"]) == [
+        "acc_triad@sim-0001",
+        "ingest@sim-0001",
+    ]
+    for path, data in good.items():
+        assert path.read_bytes() == data
 
 
-def test_verify_finds_rot_in_large_objects_and_reports_and_run_verify_mends_it(
+def test_verify_reads_every_byte_and_run_verify_mends_what_it_finds(
     built: dict[int, Path], tmp_path: Path
 ) -> None:
+    """verify rehashes every object and published copy (what a failing disk changes below the
+    file system keeps every stat field, so only reading finds it), names each bad file with its
+    instance, and changes nothing; run --verify recomputes and republishes."""
     root = _copy(built[1], tmp_path / "p")
     assert cli(root, "run", "-q").returncode == 0
     samples = _object_of(root, "ingest@sim-0001", "samples")
     report = root / "reports" / "sim-0001.html"
-    assert samples.stat().st_size >= TRUST_STAT_MIN_BYTES
-    assert report.stat().st_size >= TRUST_STAT_MIN_BYTES
     good = {samples: samples.read_bytes(), report: report.read_bytes()}
     ok = cli(root, "verify")
     assert ok.returncode == 0 and "all intact" in ok.stderr, ok.stderr
     for path in good:
         _rot(path)
-    # large files are trusted by (size, mtime, inode): a plain run does not read them ...
-    noop = cli(root, "run", "--json", "-q")
-    assert noop.returncode == 0 and yaml.safe_load(noop.stdout)["executed"] == []
-    # ... verify does, names each file with its instance, and changes nothing
-    state = _checksums(root) | {
-        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in (root / ".strapcal").rglob("*")
-        if p.is_file()
-    }
+
+    def state() -> dict[str, str]:
+        return _checksums(root) | {
+            p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in (root / ".strapcal").rglob("*")
+            if p.is_file()
+        }
+
+    before = state()
     bad = cli(root, "verify")
     assert bad.returncode == 1
     lines = [ln for ln in bad.stderr.splitlines() if ln.startswith("bad ")]
@@ -231,12 +237,7 @@ def test_verify_finds_rot_in_large_objects_and_reports_and_run_verify_mends_it(
     assert any(rel in ln and "ingest@sim-0001" in ln and "corrupt" in ln for ln in lines), lines
     assert any("reports/sim-0001.html" in ln and "report@sim-0001" in ln for ln in lines), lines
     assert "strapcal run --verify" in bad.stderr
-    after = _checksums(root) | {
-        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in (root / ".strapcal").rglob("*")
-        if p.is_file()
-    }
-    assert after == state
+    assert state() == before  # verify changes nothing, not even the engine's state
     mend = cli(root, "run", "--verify", "--json", "-q")
     assert mend.returncode == 0, mend.stderr
     rep = yaml.safe_load(mend.stdout)

@@ -158,9 +158,8 @@ def run_cmd(
     certified method (one line per unit says why); with --keep-going every certificate is
     still written.
 
-    Cached objects of 64 KiB or more are trusted while their size, mtime and inode are
-    unchanged; smaller ones (coefficients, calibration files) are rehashed on every run.
-    --verify rehashes everything (see also 'strapcal verify').
+    A cached file is trusted while its size, mtime, inode and ctime are unchanged (any write
+    changes its ctime); --verify rehashes everything (see also 'strapcal verify').
 
     Examples:
     $ strapcal run
@@ -274,8 +273,8 @@ def verify_cmd(
 ) -> None:
     """Rehash every object pipeline.lock names, and every published copy; change nothing.
 
-    A run trusts large cached objects while their size, mtime and inode are unchanged, so a
-    flipped bit inside one is only seen when something reads it. verify reads them all. Each
+    A run trusts a cached file while its size, mtime, inode and ctime are unchanged, which a
+    change below the file system (a failing disk) keeps. verify reads every byte. Each
     problem is one line naming the file and the instance; exits 1 when there is one.
     'strapcal run --verify' then recomputes what is corrupt and rewrites what differs.
 

@@ -52,6 +52,7 @@ from strapcal.pipeline.store import (
     atomic_write_bytes,
     discard_temp,
     install_temp,
+    stat_signature,
     write_temp,
 )
 
@@ -191,14 +192,14 @@ def _sig(path: Path) -> list[int] | None:
         st = os.stat(path)
     except FileNotFoundError:
         return None
-    return [st.st_size, st.st_mtime_ns, st.st_ino]
+    return stat_signature(st)
 
 
 def read_lock(root: Path) -> dict[str, Any]:
     """The project's pipeline.lock (empty when absent).
 
     Parsing a large YAML lock is slow, so the driver keeps a JSON mirror of the lock it wrote in
-    ``.strapcal/lock.json``, used while pipeline.lock's (size, mtime_ns, inode) is unchanged.
+    ``.strapcal/lock.json``, used while pipeline.lock's stat signature is unchanged.
     """
     sig = _sig(root / LOCK_FILE)
     if sig is None:
@@ -217,8 +218,8 @@ def read_lock(root: Path) -> dict[str, Any]:
 def lock_is_current(root: Path) -> bool:
     """Whether pipeline.lock is, unchanged, the one the driver last wrote (so it parses).
 
-    Only the head of the JSON mirror is read: its first field is the lock's (size, mtime_ns,
-    inode) at writing time.
+    Only the head of the JSON mirror is read: its first field is the lock's stat signature
+    (:func:`strapcal.pipeline.store.stat_signature`) at writing time.
     """
     sig = _sig(root / LOCK_FILE)
     if sig is None:
@@ -228,7 +229,7 @@ def lock_is_current(root: Path) -> bool:
             head = fh.read(256)
     except OSError:
         return False
-    m = re.match(rb'\{"stat":\[(\d+),(\d+),(\d+)\],"doc":', head)
+    m = re.match(rb'\{"stat":\[(\d+),(\d+),(\d+),(\d+)\],"doc":', head)
     return m is not None and [int(g) for g in m.groups()] == sig
 
 

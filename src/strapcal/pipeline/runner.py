@@ -66,6 +66,7 @@ from strapcal.pipeline.store import (
     sha256_bytes,
     sha256_file,
     stale_temp_files,
+    stat_signature,
     write_record,
     write_temp,
 )
@@ -718,7 +719,7 @@ def _stage_lock(
     digest = _lock_digest(doc)
     try:
         st = os.stat(root / LOCK_FILE)
-        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        sig = stat_signature(st)
     except FileNotFoundError:
         sig = None
     if sig is None and not doc["instances"]:
@@ -738,7 +739,7 @@ def _install_lock(root: Path, stat: StatCache, staged: tuple[str, dict[str, Any]
     install_lock(root, tmp, doc=stored)
     st = os.stat(root / LOCK_FILE)
     stat.extra["lock_digest"] = digest
-    stat.extra["lock_stat"] = [st.st_size, st.st_mtime_ns, st.st_ino]
+    stat.extra["lock_stat"] = stat_signature(st)
     stat.dirty = True
 
 

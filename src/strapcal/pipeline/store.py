@@ -5,7 +5,7 @@ Layout (relative to the project root)::
     stages/<stage>/<hash[:2]>/<hash>.parquet     table outputs (hash = sha256 of the bytes)
     stages/<stage>/<hash[:2]>/<hash><suffix>     blob outputs
     .strapcal/runs/<key>.json                    run record: instance key -> output hashes, sizes
-    .strapcal/statcache.json                     (size, mtime_ns, inode) -> sha256, per file
+    .strapcal/statcache.json                     (size, mtime, inode, ctime) -> sha256, per file
 
 Every write is atomic (temp file in the same directory, fsync, ``os.replace``, fsync of the
 directory), so a killed run leaves either the old file, the new file, or an ignored ``.tmp-*``.
@@ -31,7 +31,6 @@ import polars as pl
 __all__ = [
     "PARQUET_OPTIONS",
     "RECORD_SCHEMA",
-    "TRUST_STAT_MIN_BYTES",
     "ObjectRef",
     "StatCache",
     "atomic_write_bytes",
@@ -44,6 +43,7 @@ __all__ = [
     "read_record",
     "sha256_bytes",
     "sha256_file",
+    "stat_signature",
     "write_record",
     "write_temp",
 ]
@@ -273,21 +273,29 @@ def write_record(
     atomic_write_bytes(record_path(root, key), canonical_json(rec).encode(), sync=False)
 
 
-#: Files smaller than this are re-hashed on every run even when their stat matches.
-#: The stat cache exists to spare a no-op run from reading the recordings and the tables and
-#: certificates derived from them (most of the bytes); the results a certificate or an export
-#: states (coefficients, covariances, residuals, calibration files, session descriptions) are
-#: small and are re-read every time, so a flipped byte in one is caught by the next run, not
-#: only by ``strapcal verify``. See docs/engine.md, "When a file is trusted without hashing".
-TRUST_STAT_MIN_BYTES = 64 * 1024
+#: Schema of ``statcache.json``; 2 added ``ctime_ns`` to each file's signature.
+STAT_SCHEMA = 2
+
+
+def stat_signature(st: os.stat_result) -> list[int]:
+    """What the stat cache compares: ``(size, mtime_ns, inode, ctime_ns)``.
+
+    The kernel sets ctime on every write, rename or chmod, and no user-level call can set it
+    back: restoring a rewritten file's mtime (``touch -r``, ``os.utime``) leaves its ctime new.
+    So a file whose signature is unchanged has not been written through the file system since
+    strapcal hashed it. A change below the file system (a failing disk) keeps the signature;
+    ``strapcal verify`` reads every byte to find that.
+    """
+    return [st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns]
 
 
 class StatCache:
-    """``(size, mtime_ns, inode) -> sha256`` for project files, so no-op runs skip hashing.
+    """``(size, mtime_ns, inode, ctime_ns) -> sha256`` for project files, so no-op runs skip
+    hashing.
 
-    A file of at least :data:`TRUST_STAT_MIN_BYTES` whose stat matches its entry is trusted to
-    still hold the recorded bytes; a smaller file, or one whose stat changed, is re-hashed.
-    Worker-side reads of inputs always verify the full hash.
+    A file whose :func:`stat_signature` matches its entry is trusted to still hold the recorded
+    bytes; anything else is re-hashed. Worker-side reads of inputs always verify the full hash.
+    See docs/engine.md, "When a file is trusted without hashing".
     """
 
     FILE = "statcache.json"
@@ -299,7 +307,7 @@ class StatCache:
         self.dirty = False
         try:
             data = json.loads((root / STATE_DIR / self.FILE).read_bytes())
-            if isinstance(data, dict) and data.get("schema") == 1:
+            if isinstance(data, dict) and data.get("schema") == STAT_SCHEMA:
                 self.entries = data.get("files", {})
                 self.extra: dict[str, Any] = data.get("extra", {})
             else:
@@ -319,15 +327,10 @@ class StatCache:
             st = st or os.stat(os.path.join(self._root_s, relpath))
         except FileNotFoundError:
             return None
-        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        sig = stat_signature(st)
         entry = self.entries.get(relpath)
-        if (
-            entry is not None
-            and entry[:3] == sig
-            and not verify
-            and st.st_size >= TRUST_STAT_MIN_BYTES
-        ):
-            return str(entry[3])
+        if entry is not None and entry[:4] == sig and not verify:
+            return str(entry[4])
         digest = sha256_file(self.root / relpath)
         if entry != [*sig, digest]:
             self.entries[relpath] = [*sig, digest]
@@ -340,7 +343,7 @@ class StatCache:
             st = os.stat(self.root / relpath)
         except FileNotFoundError:
             return
-        self.entries[relpath] = [st.st_size, st.st_mtime_ns, st.st_ino, digest]
+        self.entries[relpath] = [*stat_signature(st), digest]
         self.dirty = True
 
     def forget(self, relpath: str) -> None:
@@ -352,7 +355,7 @@ class StatCache:
         """Write the cache if it changed (atomic, no fsync: it is only an accelerator)."""
         if not self.dirty:
             return
-        data = {"schema": 1, "files": self.entries, "extra": self.extra}
+        data = {"schema": STAT_SCHEMA, "files": self.entries, "extra": self.extra}
         atomic_write_bytes(
             self.root / STATE_DIR / self.FILE,
             json.dumps(data, separators=(",", ":")).encode(),
