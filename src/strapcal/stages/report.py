@@ -37,7 +37,10 @@ _MODULES = (
     "strapcal.report.unit",
     "strapcal.report:templates",  # the jinja2 templates and stylesheet are part of the code
     "strapcal.schemas",
+    "strapcal.fit.uncertainty",
+    "strapcal.noise.allan",
     "strapcal.noise.model",
+    "strapcal.noise.terms",
     "strapcal.sensors",
     "strapcal.yamlsafe",
     "strapcal.thermal",
