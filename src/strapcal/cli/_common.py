@@ -37,9 +37,15 @@ __all__ = [
 
 #: Help panels of ``strapcal --help`` in workflow order; commands not named here come last.
 COMMAND_PANELS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("Project", ("init", "run", "status", "dag", "show", "stages", "gc", "params", "metrics")),
+    (
+        "Project",
+        ("init", "run", "status", "verify", "dag", "show", "stages", "gc", "params", "metrics"),
+    ),
     ("Data", ("import", "units", "simulate", "protocols", "record", "emulate")),
-    ("Calibration", ("calibrate", "apply", "export", "import-cal", "export-thermal")),
+    (
+        "Calibration",
+        ("calibrate", "noise", "apply", "export", "import-cal", "export-thermal", "sign"),
+    ),
     ("Fleet", ("registry", "audit")),
 )
 

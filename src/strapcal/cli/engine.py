@@ -268,20 +268,39 @@ def status_cmd(
 
 
 def verify_cmd(
+    report_file: Path = typer.Argument(
+        None,
+        metavar="[REPORT]",
+        help="A signed certificate to check (with --pubkey); without it, the project's cache.",
+    ),
+    pubkey: Path = typer.Option(
+        None, "--pubkey", metavar="FILE", help="PEM Ed25519 public key the REPORT was signed with."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
     project: Path = _PROJECT,
 ) -> None:
-    """Rehash every object pipeline.lock names, and every published copy; change nothing.
+    """Check integrity: the project's cache (no REPORT), or a signed certificate's signature.
 
-    A run trusts a cached file while its size, mtime, inode and ctime are unchanged, which a
-    change below the file system (a failing disk) keeps. verify reads every byte. Each
-    problem is one line naming the file and the instance; exits 1 when there is one.
-    'strapcal run --verify' then recomputes what is corrupt and rewrites what differs.
+    Without REPORT: rehash every object pipeline.lock names, and every published copy; change
+    nothing. A run trusts a cached file while its size, mtime, inode and ctime are unchanged,
+    which a change below the file system (a failing disk) keeps; verify reads every byte. Each
+    problem is one line naming the file and the instance; exits 1 when there is one. 'strapcal
+    run --verify' then recomputes what is corrupt and rewrites what differs.
+
+    With REPORT (a certificate signed by 'strapcal sign') and --pubkey: check the Ed25519
+    signature and name each section changed since signing; exits 1 when the signature does not
+    hold or anything changed.
 
     Examples:
     $ strapcal verify
     $ strapcal verify || strapcal run --verify
+    $ strapcal verify reports/imu-7.signed.html --pubkey ~/keys/lab.pub.pem
     """
+    if report_file is not None:
+        _verify_signature(report_file, pubkey, as_json=as_json)
+        return
+    if pubkey is not None:
+        fail("--pubkey checks a signed certificate: give the REPORT to check")
     check_lock(project)
     try:
         report = _api().verify(project=project)
@@ -302,6 +321,29 @@ def verify_cmd(
         if not as_json:
             print("run 'strapcal run --verify' to recompute and republish them", file=sys.stderr)
         raise typer.Exit(1)
+
+
+def _verify_signature(report_file: Path, pubkey: Path | None, *, as_json: bool) -> None:
+    from strapcal.report.signing import verify_certificate
+
+    if pubkey is None:
+        fail(f"{report_file}: give --pubkey FILE, the public key it was signed with")
+    try:
+        text = report_file.read_text(encoding="utf-8")
+        pem = pubkey.read_bytes()
+        problems = verify_certificate(text, pem, key_source=str(pubkey))
+    except _errors() as exc:
+        fail(f"{report_file}: {exc}")
+    except (OSError, UnicodeDecodeError) as exc:
+        fail(f"{report_file}: cannot read it ({exc})")
+    if as_json:
+        _emit_json({"ok": not problems, "report": str(report_file), "problems": problems})
+    for line in problems if not as_json else []:
+        print(f"bad {report_file}: {line}", file=sys.stderr)
+    if problems:
+        raise typer.Exit(1)
+    if not as_json:
+        print(f"{report_file}: signature holds; nothing changed since signing", file=sys.stderr)
 
 
 def dag_cmd(
