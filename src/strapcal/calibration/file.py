@@ -309,7 +309,7 @@ def _explain(exc: FitError, seg: pl.DataFrame, file: Path) -> str:
     """The fit's error, with why no segment was usable where that is the cause."""
     text = str(exc)
     if "no accepted static segment" not in text:
-        return text
+        return text if str(file) in text else f"{file}: {text}"
     rows = seg.filter(pl.col("kind") == "static")
     if rows.height and rows["rejected"].drop_nulls().len() == rows.height:
         reasons = sorted(set(rows["rejected"].to_list()))
