@@ -32,7 +32,13 @@ from strapcal.errors import ConfigError, FitError
 from strapcal.protocols.model import Protocol
 from strapcal.sensors import SensorModel
 
-__all__ = ["FileCalibration", "calibrate_file", "parse_raw_units", "protocol_of"]
+__all__ = [
+    "FileCalibration",
+    "calibrate_file",
+    "detect_recording_segments",
+    "parse_raw_units",
+    "protocol_of",
+]
 
 #: Raw units accepted without a sensor model: the SI-like ones and ``counts`` (conversion from
 #: the data).
@@ -134,15 +140,17 @@ class FileCalibration:
         }
 
 
-def _detect(
+def detect_recording_segments(
     samples: pl.DataFrame,
     *,
     protocol: Protocol,
     rate: float,
     model: SensorModel | None,
     units: dict[str, str],
-    source: str,
+    source: str | None = None,
 ) -> pl.DataFrame:
+    """The segments of a recording read outside a project, by the rule the pipeline's
+    segment.detect uses (settings scaled to the protocol); ``source`` fills a ``_file`` column."""
     from strapcal.segment import SegmentParams, detect_segments
 
     result = detect_segments(
@@ -154,6 +162,8 @@ def _detect(
         gyr_raw_unit=units["gyr"],
         params=SegmentParams.for_protocol(protocol),
     )
+    if source is None:
+        return result.segments
     return result.segments.with_columns(pl.lit(source).alias("_file"))
 
 
@@ -253,13 +263,13 @@ def calibrate_file(
         return got.samples, float(got.sample_rate_hz)
 
     samples, rate = read(file, gyro_file)
-    seg = _detect(
+    seg = detect_recording_segments(
         samples, protocol=proto, rate=rate, model=sensor_model, units=units, source=str(file)
     )
     rate_seg = None
     if rate_file is not None:
         r_samples, r_rate = read(rate_file, None)
-        rate_seg = _detect(
+        rate_seg = detect_recording_segments(
             r_samples,
             protocol=protocol_of(rate_protocol),
             rate=r_rate,

@@ -293,7 +293,11 @@ def _measure(
 ) -> dict[str, Any]:
     from strapcal.calfile import check_output_path, write_text_atomic
     from strapcal.calibration.core import session_conversions
-    from strapcal.calibration.file import parse_raw_units, protocol_of
+    from strapcal.calibration.file import (
+        detect_recording_segments,
+        parse_raw_units,
+        protocol_of,
+    )
     from strapcal.errors import ConfigError
     from strapcal.noise.measure import (
         measure,
@@ -303,7 +307,6 @@ def _measure(
         white_noise_conflicts,
     )
     from strapcal.noise.model import dump_noise_model, sections_document
-    from strapcal.segment import SegmentParams, detect_segments
     from strapcal.sensors import resolve_sensor_model
 
     if sample_rate is not None and not (math.isfinite(sample_rate) and sample_rate > 0):
@@ -330,15 +333,9 @@ def _measure(
         model=model,
         raw_units=units_in,
     )
-    segments = detect_segments(
-        samples,
-        protocol=proto,
-        sample_rate_hz=rate,
-        sensor_model=model,
-        acc_raw_unit=units["acc"],
-        gyr_raw_unit=units["gyr"],
-        params=SegmentParams.for_protocol(proto),
-    ).segments
+    segments = detect_recording_segments(
+        samples, protocol=proto, rate=rate, model=model, units=units
+    )
     t = samples["t"].to_numpy()
     rest = rest_choice(t, segments, whole=not longest_rest, what=str(file))
     acc_c, gyr_c = session_conversions(
