@@ -27,7 +27,7 @@ from strapcal.calibration.site import Site
 from strapcal.errors import ConfigError
 from strapcal.pipeline.registry import StageContext, Table, stage
 from strapcal.schemas import COEFFICIENTS
-from strapcal.sensors import declared_rails, get_sensor_model
+from strapcal.sensors import declared_rails
 from strapcal.stages._common import (
     concat_or_empty,
     select_sessions,
@@ -203,33 +203,10 @@ def handheld(ctx: StageContext, params: HandheldParams) -> dict[str, pl.DataFram
 
 
 def _sim_inputs(protocol_name: str) -> dict[str, pl.DataFrame]:
-    """Samples, segments and sessions of one simulated consumer-MEMS session (raw counts)."""
-    from strapcal import protocols
-    from strapcal.ingest.session import session_row
-    from strapcal.schemas import SAMPLES, SESSIONS
-    from strapcal.segment.detect import SegmentParams, detect_segments
-    from strapcal.sim import draw_unit, get_preset, simulate_session
+    """One simulated consumer-MEMS session (raw counts) as stage inputs."""
+    from strapcal.stages._examples import simulated_inputs
 
-    proto = protocols.get(protocol_name)
-    unit = draw_unit(get_preset("consumer_mems"), unit="imu-1", seed=5)
-    sim = simulate_session(unit, proto, session="s1", seed=5, sample_rate_hz=100.0)
-    samples = sim.samples.with_columns(
-        pl.lit("imu-1").alias("unit"), pl.lit("s1").alias("session")
-    ).select(list(SAMPLES))
-    samples = samples.cast(dict(SAMPLES))  # type: ignore[arg-type]
-    sessions = pl.DataFrame(
-        [session_row(sim.meta, protocol_yaml=protocols.dump(proto), files={})], schema=SESSIONS
-    )
-    seg = detect_segments(
-        samples,
-        protocol=proto,
-        sample_rate_hz=100.0,
-        sensor_model=get_sensor_model(sim.meta.sensor_model),
-        acc_raw_unit=sim.meta.raw_units["acc"],
-        gyr_raw_unit=sim.meta.raw_units["gyr"],
-        params=SegmentParams(),
-    ).segments
-    return {"samples": samples, "segments": seg, "sessions": sessions}
+    return simulated_inputs(protocol_name, preset="consumer_mems", sample_rate_hz=100.0)
 
 
 def _ferraris_example() -> tuple[StageContext, Any]:

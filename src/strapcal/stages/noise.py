@@ -154,35 +154,19 @@ def _example(protocol: str, seconds: float) -> tuple[StageContext, Any]:
     from dataclasses import replace
 
     from strapcal import protocols
-    from strapcal.ingest.session import session_row
-    from strapcal.schemas import SAMPLES, SESSIONS
-    from strapcal.segment.detect import SegmentParams, detect_segments
-    from strapcal.sensors import get_sensor_model
-    from strapcal.sim import draw_unit, get_preset, simulate_session
+    from strapcal.segment.detect import SegmentParams
+    from strapcal.stages._examples import simulated_inputs
 
     proto = protocols.get(protocol)
     if protocol == "allan_static":
         step = replace(proto.steps[0], duration_s=seconds)
         proto = replace(proto, steps=(step,))
-    unit = draw_unit(get_preset("tactical"), unit="imu-1", seed=5)
-    sim = simulate_session(unit, proto, session="s1", seed=5, sample_rate_hz=20.0)
-    samples = sim.samples.with_columns(
-        pl.lit("imu-1").alias("unit"), pl.lit("s1").alias("session")
-    ).select(list(SAMPLES))
-    samples = samples.cast(dict(SAMPLES))  # type: ignore[arg-type]
-    sessions = pl.DataFrame(
-        [session_row(sim.meta, protocol_yaml=protocols.dump(proto), files={})], schema=SESSIONS
-    )
-    seg = detect_segments(
-        samples,
-        protocol=proto,
+    inputs = simulated_inputs(
+        proto,
+        preset="tactical",
         sample_rate_hz=20.0,
-        sensor_model=get_sensor_model(sim.meta.sensor_model),
-        acc_raw_unit=sim.meta.raw_units["acc"],
-        gyr_raw_unit=sim.meta.raw_units["gyr"],
-        params=SegmentParams.for_protocol(proto),
-    ).segments
-    inputs = {"samples": samples, "segments": seg, "sessions": sessions}
+        segment_params=SegmentParams.for_protocol(proto),
+    )
     return StageContext(unit="imu-1", inputs=inputs, units=("imu-1",)), NoiseParams()
 
 
