@@ -47,11 +47,23 @@ def test_allan_deviation_of_a_real_static_pose_matches_its_definition(
     for k in range(4):
         m = 2**k
         assert r.adev[k] == pytest.approx(_oadev_direct(y, m), rel=1e-9)
-    # the random walk read off the curve is sigma(tau) sqrt(tau) on the white-noise part, which
-    # on this sensor starts at 2 samples (successive samples anticorrelate: at tau0 the curve
-    # lies 15-35 % below the line); within the estimate's scatter over 2..16 samples
-    line = [_oadev_direct(y, m) * np.sqrt(m / RATE) for m in (2, 4, 8, 16)]
-    np.testing.assert_allclose(line, r.random_walk / 60.0, rtol=0.12)
+    # the random walk is sigma(tau) sqrt(tau) on the white-noise part, which on this sensor
+    # starts at 2 samples (successive samples anticorrelate: at tau0 the curve lies 15-35 %
+    # below the line). Against the median of that line over 2..16 samples, from the definition,
+    # on every axis of every static pose: each within 6 %, and on average within 2 % (so a
+    # scale error of a few percent either way fails)
+    ratios = []
+    for name, part in sections.items():
+        if name.endswith("_rot"):
+            continue  # a turn, not white noise
+        for ch in ("gyr_x", "gyr_y", "gyr_z"):
+            yy = frame[ch].to_numpy()[part["start"] : part["end"]]
+            rr = allan_deviation(channel=ch, values=yy, rate_hz=RATE, gyro=True)
+            line = [_oadev_direct(yy, m) * np.sqrt(m / RATE) for m in (2, 4, 8, 16)]
+            ratios.append(rr.random_walk / 60.0 / float(np.median(line)))
+    assert len(ratios) == 18
+    assert max(abs(q - 1.0) for q in ratios) < 0.06, ratios
+    assert abs(float(np.mean(ratios)) - 1.0) < 0.02, np.mean(ratios)
 
 
 def test_certificate_of_the_real_recording_without_fits(
