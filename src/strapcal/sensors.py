@@ -86,7 +86,7 @@ import yaml
 from strapcal.errors import ConfigError
 from strapcal.models import G0
 from strapcal.noise.model import NoiseModel, parse_noise_sections, sections_document
-from strapcal.yamlsafe import load_document
+from strapcal.yamlsafe import load_document, read_user_file
 
 if TYPE_CHECKING:
     from strapcal.calibration.conversion import Conversion
@@ -541,14 +541,8 @@ def _noise(doc: _Fields) -> NoiseModel | None:
 
 def load_sensor_model(path: str | Path) -> SensorModel:
     """Read and validate a sensor-model file (:func:`parse_sensor_model`)."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such sensor-model file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a sensor-model file") from None
-    return parse_sensor_model(data, source=str(path))
+    data = read_user_file(path, what="sensor-model file")
+    return parse_sensor_model(data, source=str(Path(path)))
 
 
 def resolve_sensor_model(spec: str, *, base: Path | None = None) -> SensorModel:

@@ -10,6 +10,7 @@ pipeline.yaml. Imports nothing heavier than PyYAML.
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import yaml
@@ -138,3 +139,19 @@ def load_document(text: str | bytes, *, source: str) -> Any:
         where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{source}: invalid YAML{where}: {problem}") from None
+
+
+def read_user_file(path: str | os.PathLike[str], *, what: str) -> bytes:
+    """The bytes of a file the user named (``what``: e.g. ``"noise-model file"``), or a
+    :class:`~strapcal.errors.ConfigError` naming the path: missing, a folder, unreadable."""
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        return p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such {what}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a folder, not a {what}") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read the {what} ({exc.strerror})") from None

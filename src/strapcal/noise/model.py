@@ -61,7 +61,7 @@ from typing import Any, Literal, Protocol
 import yaml
 
 from strapcal.errors import ConfigError, FitError
-from strapcal.yamlsafe import load_document
+from strapcal.yamlsafe import load_document, read_user_file
 
 __all__ = [
     "MAX_VALUE",
@@ -439,16 +439,8 @@ def parse_noise_model(text: str | bytes, *, source: str) -> NoiseModel:
 
 def load_noise_model(path: str | Path) -> NoiseModel:
     """Read and validate a noise-model file (:func:`parse_noise_model`)."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such noise-model file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a noise-model file") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the noise-model file ({exc.strerror})") from None
-    return parse_noise_model(data, source=str(path))
+    data = read_user_file(path, what="noise-model file")
+    return parse_noise_model(data, source=str(Path(path)))
 
 
 # --------------------------------------------------------------------------------------- writing
